@@ -1,0 +1,26 @@
+"""The ``grind`` command line: one subcommand per pipeline stage (``grind <stage> --help``)."""
+
+from __future__ import annotations
+
+import typer
+
+from pipeline.stages import prepare
+
+app = typer.Typer(
+    name="grind",
+    help="Cutting-surface-aware MBRL for robotic grinding: the stages of the pipeline.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+app.command("prepare")(prepare.command)
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,23 @@
+"""Numerical tolerances, each in one place with the reason for its value."""
+
+from __future__ import annotations
+
+PROJECTION_TOL_MM = 1e-9
+"""Projected points lie on their plane to this distance. Coordinates are tens of
+millimetres, so float64 round-off in ``p - (n.p - z) n`` is about 1e-14 mm; 1e-9 leaves
+five orders of margin and still catches a wrong formula."""
+
+WATERTIGHT_VOLUME_RTOL = 1e-6
+"""The target must lie inside the initial shape: the volume of ``target - initial`` may be
+at most this fraction of the target's volume. Exact CSG on coincident faces leaves
+slivers of about 1e-9 of the volume; a real protrusion is orders larger."""
+
+Z_RANGE_MARGIN_MM = 0.5
+"""The lower end of an object's z range lies this far below the deepest plane that still
+touches the target without cutting it, so that the planner can command a cut that the
+deviation then lifts back onto the target (SPEC.md, Units, frames, action)."""
+
+COST_RTOL = 1e-6
+"""The fast MPC cost must agree with the brute-force reference to this relative
+difference (issue 3, section 6). Both are float64; the only differences are summation
+order, about 1e-13 relative."""
