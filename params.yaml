@@ -3,17 +3,22 @@
 
 # The objects: two watertight meshes each (STL, OBJ or PLY), in mm, in the object frame
 # (origin at the centre of the base's bottom face, +z up through the material).
-# Add an object by dropping its two meshes into data/ and naming them here.
+# Add an object by dropping its two meshes into data/objects/ and naming them here;
+# relative paths are from the folder `grind` runs in (the repository root under DVC).
+# base_top_mm (optional): height of the base's top face, recorded in the metadata.
 objects:
   A:
     initial: data/objects/A_initial.stl
     target: data/objects/A_target.stl
+    base_top_mm: 12.0
   B:
     initial: data/objects/B_initial.stl
     target: data/objects/B_target.stl
+    base_top_mm: 12.0
   C:
     initial: data/objects/C_initial.stl
     target: data/objects/C_target.stl
+    base_top_mm: 12.0
 
 prepare:
   n_points: 2048          # D: surface points per cloud (paper: fixed D)
@@ -23,4 +28,58 @@ prepare:
   pitch_bounds_deg: [-25.0, 25.0]  # paper's parameter table
   z_margin_mm: 0.5        # z range starts this far below the deepest plane touching the target
   tilt_grid: 21           # tilts per axis used to find the z range
-  z_bounds_mm: {}         # optional per-object override, e.g. {A: [22.0, 31.0]}
+  z_bounds_mm: {}         # optional per-object override of the derived z range, e.g. {A: [22.0, 31.0]}
+
+# The virtual grinding cell (src/pipeline/sim/resistance.py). Fixed before any method is
+# evaluated. F_n = k / S_g * V (1 + gamma V); dz = F_n / K(roll) + noise,
+# K(roll) = K0 exp(kappa sin(roll)); protective stop above force_limit_n.
+sim:
+  specific_energy: 120.0      # k: N per mm of removal depth at 1 m/s of belt (PLA-like polymer, WA#80 belt)
+  belt_speed_mps: 12.0        # S_g: belt speed, m/s
+  force_ratio: 0.6            # lambda = F_t / F_n
+  clogging_per_mm: 0.15       # gamma: super-linear force growth (friction heat, belt clogging), 1/mm
+  stiffness_n_per_mm: 20.0    # K0: robot stiffness along the belt normal at zero roll, N/mm
+  stiffness_roll_gain: 0.8    # kappa: posture dependence (x2 stiffness between roll -25 and +25 deg)
+  noise_std_mm: 0.05          # Gaussian deviation noise, mm
+  force_limit_n: 45.0         # protective stop above this normal force (V_geom about 3 mm)
+  stop_residual: 0.02         # fraction of the commanded depth still removed when stopped
+  sensor_noise_mm: 0.0        # noise on the observed cloud, mm (off by default)
+
+# MPC (paper, section III-B and the project page's parameter table).
+mpc:
+  optimizer: random_shooting  # random_shooting (the paper) or cem (ours, same budget)
+  n_samples: 1000             # K: candidate sequences per planning step
+  horizon: 5                  # H
+  overcut_penalty: 1000.0     # cost of a step whose predicted plane cuts the target
+  beta: 0.0                   # variance reduction factor (simulation: 0)
+  cem_iterations: 4           # CEM only: populations of n_samples / cem_iterations
+  cem_elite_frac: 0.1         # CEM only: fraction kept as elites
+  backend: auto               # auto (torch on CUDA, else compiled CPU kernels), fast or torch
+
+# CSDM: GP regression of the deviation (paper, section III-A-2).
+csdm:
+  inputs: [V_geom, roll]      # simulation inputs; real robot: [V_geom, w, h, d, roll, pitch]
+  n_restarts: 1               # marginal-likelihood optimiser restarts per fit
+
+# Initial random data (Algorithm 1, lines 4-11), one data set per seed of mbrl.seeds.
+collect:
+  object: A                   # the object MBRL learns on
+  n_init: 15                  # N_init random cutting surfaces
+  volume_range_mm: [0.0, 4.0] # their V_geom range (simulation)
+
+# MBRL episodes (Algorithm 1, lines 12-24): a DVC matrix over seeds and alphas.
+mbrl:
+  seeds: [0, 1, 2]            # three initial data sets
+  alphas: [0.3, 3.0]          # variance scale alpha (paper, simulation: 3.0)
+  n_episodes: 12              # N_episode: 15 + 12 x 40 = 495 steps of data, the paper's 0.5K
+  steps: 40                   # T
+
+# Task performance on the training object (paper, Fig. 8 and Table I).
+evaluate:
+  object: A
+  alpha: 3.0                  # which alpha's CSDMs Proposed uses
+  steps: 40                   # T
+  runs: 6                     # per method; Proposed: last two episodes' CSDM x 3 seeds
+  reference_margin: 0.15      # reference line 15 % above Proposed-GT's mean final error
+  seed: 1000                  # seeds of the evaluation runs (simulator noise and planning)
+  methods: [Random, Geometric, Proposed, Proposed-GT]

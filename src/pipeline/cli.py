@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from pipeline.stages import prepare
+from pipeline.stages import bench, prepare
 
 app = typer.Typer(
     name="grind",
@@ -14,7 +14,14 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
+
+@app.callback()
+def _root() -> None:
+    """Keep ``grind <stage>`` a group even while only one stage is registered."""
+
+
 app.command("prepare")(prepare.command)
+app.command("bench")(bench.command)
 
 
 def main() -> None:

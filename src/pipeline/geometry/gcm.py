@@ -73,7 +73,7 @@ def psi_s(clouds: Cloud | Clouds, actions: Actions) -> Cloud | Clouds:
     c = np.asarray(clouds, dtype=np.float64)
     h = _dots(c, normals) - offsets[:, None]
     lift = np.maximum(h, 0.0)
-    base = c if c.ndim == 3 else np.broadcast_to(c, (a.shape[0],) + c.shape)
+    base = c if c.ndim == 3 else np.broadcast_to(c, (a.shape[0], *c.shape))
     out = base - lift[:, :, None] * normals[:, None, :]
     out = np.where((h > 0.0)[:, :, None], out, base)
     return out[0] if single else out

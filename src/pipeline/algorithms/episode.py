@@ -1,0 +1,79 @@
+"""Running a policy on the simulator for T steps, and the per-step record it leaves."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from pipeline.algorithms.policies import Policy
+from pipeline.sim.simulator import GrindingSimulator
+from pipeline.types import Cloud
+
+STEP_COLUMNS = (
+    "t", "roll", "pitch", "z", "z_actual", "dz", "dz_pred", "V_geom", "w", "h", "d",
+    "normal_force_n", "tangential_force_n", "protective_stop", "overcut",
+    "shape_error", "predicted_shape_error", "n_invalid",
+)  # fmt: skip
+"""Columns of an episode table: one row per executed step ``t = 1..T``. ``shape_error`` is
+after the step; ``V_geom, w, h, d`` are the removal features of the commanded plane on the
+state before it (the CSDM's inputs), ``dz`` the deviation the cell made."""
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One episode: its steps and the shape error before the first and after every step."""
+
+    steps: pd.DataFrame
+    errors: np.ndarray
+    """``(T + 1,)`` shape error at t = 0..T."""
+    final_cloud: Cloud
+
+
+def run_episode(
+    sim: GrindingSimulator,
+    policy: Policy,
+    steps: int,
+    rng: np.random.Generator,
+    on_step: Callable[[int], None] | None = None,
+) -> Episode:
+    """Reset the simulator to a fresh workpiece and let ``policy`` grind ``steps`` planes.
+
+    ``rng`` drives the policy's own sampling; the simulator's noise comes from its own
+    generator, so two methods given the same simulator seed meet the same noise sequence.
+    """
+    state = sim.reset()
+    errors = [sim.shape_error()]
+    rows = []
+    for t in range(1, steps + 1):
+        decision = policy.act(state, rng)
+        result = sim.step(decision.action)
+        state = sim.observe()
+        errors.append(result.shape_error)
+        rows.append(
+            {
+                "t": t,
+                "roll": result.commanded[0],
+                "pitch": result.commanded[1],
+                "z": result.commanded[2],
+                "z_actual": result.actual[2],
+                "dz": result.deviation_mm,
+                "dz_pred": decision.predicted_deviation,
+                "V_geom": result.features[0],
+                "w": result.features[1],
+                "h": result.features[2],
+                "d": result.features[3],
+                "normal_force_n": result.normal_force_n,
+                "tangential_force_n": result.tangential_force_n,
+                "protective_stop": result.protective_stop,
+                "overcut": result.overcut,
+                "shape_error": result.shape_error,
+                "predicted_shape_error": decision.predicted_shape_error,
+                "n_invalid": decision.n_invalid,
+            }
+        )
+        if on_step is not None:
+            on_step(t)
+    return Episode(pd.DataFrame(rows, columns=list(STEP_COLUMNS)), np.asarray(errors), sim.cloud.copy())

@@ -1,0 +1,150 @@
+"""Comparing methods from the same initial shape (paper, section VI-C and Tables I-II).
+
+Every method runs ``runs`` episodes of T steps; run ``r`` of every method meets the same
+simulator noise, so the runs pair up for paired t-tests. The reference line lies
+``margin`` above Proposed-GT's mean final shape error.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from scipy import stats
+
+from pipeline.algorithms.episode import Episode, run_episode
+from pipeline.algorithms.policies import Policy
+from pipeline.sim.simulator import GrindingSimulator
+
+REFERENCE_METHOD = "Proposed-GT"
+BASELINE_METHOD = "Proposed"
+
+
+def run_methods(
+    make_sim: Callable[[int], GrindingSimulator],
+    policies: Mapping[str, Sequence[Policy]],
+    steps: int,
+    plan_rng: Callable[[str, int], np.random.Generator],
+    on_step: Callable[[str, int, int], None] | None = None,
+) -> dict[str, list[Episode]]:
+    """Run every method's policies, run ``r`` on ``make_sim(r)``.
+
+    ``policies[method][r]`` is the policy of run r (Proposed's differ by CSDM; the others
+    may repeat one policy). ``plan_rng(method, r)`` gives the planner's generator.
+    """
+    out: dict[str, list[Episode]] = {}
+    for method, runs in policies.items():
+        out[method] = []
+        for r, policy in enumerate(runs):
+            cb = None if on_step is None else (lambda t, m=method, i=r: on_step(m, i, t))
+            out[method].append(run_episode(make_sim(r), policy, steps, plan_rng(method, r), cb))
+    return out
+
+
+def steps_to_reach(errors: np.ndarray, reference: float) -> int:
+    """First step t at which the shape error is at or below ``reference`` (T + 1 if never)."""
+    hit = np.flatnonzero(np.asarray(errors)[1:] <= reference)
+    return int(hit[0]) + 1 if hit.size else len(errors)
+
+
+def _paired_p(a: np.ndarray, b: np.ndarray) -> float | None:
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    ok = np.isfinite(a) & np.isfinite(b)
+    if ok.sum() < 2 or np.allclose(a[ok], b[ok]):
+        return None
+    p = float(stats.ttest_rel(a[ok], b[ok]).pvalue)
+    return p if np.isfinite(p) else None
+
+
+def _mean(x: np.ndarray) -> float | None:
+    x = np.asarray(x, dtype=np.float64)
+    x = x[np.isfinite(x)]
+    return float(x.mean()) if x.size else None
+
+
+def _std(x: np.ndarray) -> float | None:
+    x = np.asarray(x, dtype=np.float64)
+    x = x[np.isfinite(x)]
+    return float(x.std(ddof=1)) if x.size > 1 else None
+
+
+def t1_numbers(episode: Episode) -> tuple[float, float]:
+    """Shape-prediction error rate (%) and |deviation| (mm) of the first step."""
+    first = episode.steps.iloc[0]
+    actual = float(first["shape_error"])
+    rate = abs(float(first["predicted_shape_error"]) - actual) / actual * 100.0
+    return rate, abs(float(first["dz"]))
+
+
+def summarize(
+    runs: Mapping[str, Sequence[Episode]],
+    margin: float,
+    data_steps: Mapping[str, int],
+    reference_line: float | None = None,
+) -> tuple[dict[str, Any], pd.DataFrame, pd.DataFrame]:
+    """Metrics per method, mean/std curves, and the table of every step of every run.
+
+    Returns ``(metrics, curves, steps)``. ``metrics[method]`` holds
+    ``final_shape_error_mean/std``, ``steps_to_reference_mean/std`` (T + 1 counts a run that
+    never reached the line), ``reached_reference``, ``p_value_vs_proposed`` (final shape
+    error, paired), ``p_value_steps_vs_proposed``, ``t1_prediction_error_rate_pct_mean/std``,
+    ``t1_deviation_mm_mean/std`` with their paired p-values, and ``data_steps``.
+    ``reference_line`` defaults to ``(1 + margin)`` times Proposed-GT's mean final error.
+    """
+    errors = {m: np.stack([e.errors for e in eps]) for m, eps in runs.items()}
+    if reference_line is None:
+        if REFERENCE_METHOD not in errors:
+            raise ValueError(f"the reference line needs {REFERENCE_METHOD} among the methods")
+        reference_line = (1.0 + margin) * float(errors[REFERENCE_METHOD][:, -1].mean())
+    per: dict[str, dict[str, np.ndarray]] = {}
+    for m, eps in runs.items():
+        t1 = np.array([t1_numbers(e) for e in eps])
+        per[m] = {
+            "final": errors[m][:, -1],
+            "steps": np.array([steps_to_reach(e.errors, reference_line) for e in eps], dtype=np.float64),
+            "t1_rate": t1[:, 0],
+            "t1_dev": t1[:, 1],
+        }
+    base = per.get(BASELINE_METHOD)
+    metrics: dict[str, Any] = {}
+    for m, v in per.items():
+        against = None if base is None or m == BASELINE_METHOD else base
+        metrics[m] = {
+            "final_shape_error_mean": _mean(v["final"]),
+            "final_shape_error_std": _std(v["final"]),
+            "steps_to_reference_mean": _mean(v["steps"]),
+            "steps_to_reference_std": _std(v["steps"]),
+            "reached_reference": int((v["steps"] <= errors[m].shape[1] - 1).sum()),
+            "p_value_vs_proposed": None if against is None else _paired_p(v["final"], against["final"]),
+            "p_value_steps_vs_proposed": None if against is None else _paired_p(v["steps"], against["steps"]),
+            "t1_prediction_error_rate_pct_mean": _mean(v["t1_rate"]),
+            "t1_prediction_error_rate_pct_std": _std(v["t1_rate"]),
+            "p_value_t1_rate_vs_proposed": None
+            if against is None
+            else _paired_p(v["t1_rate"], against["t1_rate"]),
+            "t1_deviation_mm_mean": _mean(v["t1_dev"]),
+            "t1_deviation_mm_std": _std(v["t1_dev"]),
+            "p_value_t1_deviation_vs_proposed": None
+            if against is None
+            else _paired_p(v["t1_dev"], against["t1_dev"]),
+            "data_steps": int(data_steps.get(m, 0)),
+            "runs": int(errors[m].shape[0]),
+        }
+    metrics["reference_line"] = reference_line
+    n_steps = next(iter(errors.values())).shape[1]
+    curves = pd.DataFrame({"step": np.arange(n_steps)})
+    for m, e in errors.items():
+        curves[m] = e.mean(axis=0)
+    for m, e in errors.items():
+        curves[f"{m}_std"] = e.std(axis=0, ddof=1) if e.shape[0] > 1 else 0.0
+    curves["reference_line"] = reference_line
+    tables = []
+    for m, eps in runs.items():
+        for r, e in enumerate(eps):
+            t = e.steps.copy()
+            t.insert(0, "run", r)
+            t.insert(0, "method", m)
+            tables.append(t)
+    return metrics, curves, pd.concat(tables, ignore_index=True)

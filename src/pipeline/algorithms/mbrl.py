@@ -1,0 +1,159 @@
+"""Cutting-surface-aware MBRL (paper, Algorithm 1).
+
+1. On a fresh workpiece, execute ``N_init`` random cutting surfaces whose removal volume
+   ``V_geom`` (under the GCM) lies in a range, and train the CSDM on them.
+2. For ``N_episode`` episodes: from a fresh workpiece, run T steps of MPC with the CSAM,
+   append every executed step to the data set, and re-train the CSDM after the episode.
+
+Steps interrupted by the protective stop are kept in the data set (they are part of what
+happened) but excluded from training. This module knows no files and no MLflow: progress and
+logging reach the caller through callbacks.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from pipeline.algorithms.episode import STEP_COLUMNS, Episode, run_episode
+from pipeline.algorithms.policies import MPCPolicy
+from pipeline.geometry import overcuts, removal_features
+from pipeline.models.csdm import CSDM
+from pipeline.planning.mpc import MPC
+from pipeline.sim.simulator import GrindingSimulator
+from pipeline.types import FloatArray
+
+DATA_COLUMNS = ("episode", *STEP_COLUMNS)
+"""Columns of a CSDM data set: episode 0 is the initial random data."""
+
+
+def training_arrays(data: pd.DataFrame, inputs: Sequence[str]) -> tuple[FloatArray, FloatArray]:
+    """CSDM inputs ``(N, len(inputs))`` and targets ``(N,)`` from the non-stopped steps."""
+    usable = data[~data["protective_stop"].astype(bool)]
+    return usable[list(inputs)].to_numpy(dtype=np.float64), usable["dz"].to_numpy(dtype=np.float64)
+
+
+def train_csdm(data: pd.DataFrame, inputs: Sequence[str], n_restarts: int, rng: np.random.Generator) -> CSDM:
+    """Fit a CSDM on a data set (protective-stop steps excluded)."""
+    x, y = training_arrays(data, inputs)
+    return CSDM(inputs, n_restarts).fit(x, y, rng)
+
+
+def collect_initial(
+    sim: GrindingSimulator,
+    n_init: int,
+    volume_range: tuple[float, float],
+    lower: FloatArray,
+    upper: FloatArray,
+    rng: np.random.Generator,
+    max_draws: int = 200_000,
+    on_step: Callable[[int], None] | None = None,
+) -> pd.DataFrame:
+    """Execute ``n_init`` random planes on one fresh workpiece (Algorithm 1, lines 4-11).
+
+    A plane is drawn uniformly within the bounds until it removes something, its ``V_geom``
+    on the current shape lies in ``volume_range`` and it does not over-cut the target.
+    Returns a data set with ``episode = 0``.
+    """
+    lo_v, hi_v = volume_range
+    lo, hi = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
+    sim.reset()
+    rows = []
+    drawn = 0
+    batch = 256
+    while len(rows) < n_init:
+        if drawn >= max_draws:
+            raise RuntimeError(
+                f"only {len(rows)} of {n_init} random planes with V_geom in [{lo_v}, {hi_v}] found "
+                f"in {max_draws} draws; widen the volume range or the action bounds"
+            )
+        draws = lo + (hi - lo) * rng.random((batch, 3))
+        drawn += batch
+        feats = removal_features(sim.cloud, draws)
+        ok = (
+            (feats[:, 0] > 0.0) & (feats[:, 0] >= lo_v) & (feats[:, 0] <= hi_v) & ~overcuts(sim.target, draws)
+        )
+        pick = np.flatnonzero(ok)
+        if pick.size == 0:
+            continue
+        result = sim.step(draws[pick[0]])
+        rows.append(
+            {
+                "episode": 0,
+                "t": len(rows) + 1,
+                "roll": result.commanded[0],
+                "pitch": result.commanded[1],
+                "z": result.commanded[2],
+                "z_actual": result.actual[2],
+                "dz": result.deviation_mm,
+                "dz_pred": np.nan,
+                "V_geom": result.features[0],
+                "w": result.features[1],
+                "h": result.features[2],
+                "d": result.features[3],
+                "normal_force_n": result.normal_force_n,
+                "tangential_force_n": result.tangential_force_n,
+                "protective_stop": result.protective_stop,
+                "overcut": result.overcut,
+                "shape_error": result.shape_error,
+                "predicted_shape_error": np.nan,
+                "n_invalid": 0,
+            }
+        )
+        if on_step is not None:
+            on_step(len(rows))
+    return pd.DataFrame(rows, columns=list(DATA_COLUMNS))
+
+
+@dataclass(frozen=True)
+class EpisodeOutcome:
+    """What one MBRL episode produced."""
+
+    episode: int
+    result: Episode
+    csdm: CSDM
+    """The CSDM re-trained after this episode, on all data so far."""
+    data: pd.DataFrame
+    """All data so far (initial and episodes 1..episode)."""
+
+
+def run_mbrl(
+    initial_data: pd.DataFrame,
+    sim: GrindingSimulator,
+    mpc: MPC,
+    inputs: Sequence[str],
+    n_episodes: int,
+    steps: int,
+    n_restarts: int,
+    rng: np.random.Generator,
+    on_episode: Callable[[EpisodeOutcome], None] | None = None,
+    on_step: Callable[[int, int], None] | None = None,
+) -> list[EpisodeOutcome]:
+    """Algorithm 1, lines 12-24: episodes of MPC with the CSAM, re-training after each.
+
+    ``rng`` is split into one generator for training and one for planning, so that
+    the sequence of planning draws does not depend on how many the GP optimiser used.
+    """
+    train_rng, plan_rng = (
+        np.random.default_rng(s) for s in np.random.SeedSequence(int(rng.integers(2**63))).spawn(2)
+    )
+    data = initial_data.copy()
+    csdm = train_csdm(data, inputs, n_restarts, train_rng)
+    outcomes = []
+    for episode in range(1, n_episodes + 1):
+        policy = MPCPolicy("Proposed", mpc, csdm)
+        result = run_episode(
+            sim, policy, steps, plan_rng, None if on_step is None else (lambda t, e=episode: on_step(e, t))
+        )
+        steps_df = result.steps.copy()
+        steps_df.insert(0, "episode", episode)
+        data = pd.concat([data, steps_df], ignore_index=True)
+        csdm = train_csdm(data, inputs, n_restarts, train_rng)
+        outcome = EpisodeOutcome(episode, result, csdm, data)
+        outcomes.append(outcome)
+        if on_episode is not None:
+            on_episode(outcome)
+    return outcomes

@@ -1,0 +1,1 @@
+"""Models of the shape transition: deviation models (CSDM and its stand-ins) and the CSAM."""

@@ -1,0 +1,140 @@
+"""The Cutting-Surface-Deviation Model (paper, section III-A-2): GP regression of ``dz``.
+
+One scikit-learn ``GaussianProcessRegressor`` per output dimension, each behind a
+``StandardScaler`` (standardised inputs) with ``normalize_y``, kernel
+``C * RBF(ARD length scales) + White`` (the paper's ARD squared exponential plus a noise
+term). Its inputs are named columns chosen in params.yaml: ``[V_geom, roll]`` in simulation,
+``[V_geom, w, h, d, roll, pitch]`` on the real robot (any of :data:`INPUT_COLUMNS`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from sklearn.gaussian_process import GaussianProcessRegressor
+from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
+from sklearn.pipeline import Pipeline, make_pipeline
+from sklearn.preprocessing import StandardScaler
+
+from pipeline.geometry.gcm import FEATURE_NAMES
+from pipeline.types import FloatArray
+
+ACTION_NAMES = ("roll", "pitch", "z")
+INPUT_COLUMNS = FEATURE_NAMES + ACTION_NAMES
+"""Every column a CSDM may take as input: the removal features and the action."""
+
+LENGTH_SCALE_BOUNDS = (1e-2, 1e3)
+"""ARD length scales in standardised units: from a hundredth of a standard deviation (sharper
+would fit noise) to a thousand (the input is irrelevant)."""
+NOISE_BOUNDS = (1e-8, 1.0)
+"""White-noise level in normalised output units: up to the whole output variance."""
+
+
+def model_inputs(features: FloatArray, actions: FloatArray, inputs: Sequence[str]) -> FloatArray:
+    """Select the CSDM's input columns.
+
+    Parameters
+    ----------
+    features : (K, 4) float
+        ``[V_geom, w, h, d]``.
+    actions : (K, 3) float
+        ``[roll, pitch, z]``.
+    inputs : names from :data:`INPUT_COLUMNS`
+
+    Returns
+    -------
+    x : (K, len(inputs)) float
+    """
+    table = np.concatenate([np.atleast_2d(features), np.atleast_2d(actions)], axis=1)
+    return table[:, [INPUT_COLUMNS.index(name) for name in inputs]]
+
+
+def make_gp(n_inputs: int, n_restarts: int, seed: int) -> Pipeline:
+    """An unfitted standardise-then-GP pipeline for one output dimension."""
+    kernel = ConstantKernel(1.0, (1e-3, 1e3)) * RBF(
+        length_scale=np.ones(n_inputs), length_scale_bounds=LENGTH_SCALE_BOUNDS
+    ) + WhiteKernel(1e-2, NOISE_BOUNDS)
+    gp = GaussianProcessRegressor(
+        kernel=kernel, normalize_y=True, n_restarts_optimizer=n_restarts, random_state=seed
+    )
+    return make_pipeline(StandardScaler(), gp)
+
+
+class CSDM:
+    """GP model of the cutting-surface deviation, ``dz = g(e, a)``.
+
+    Parameters
+    ----------
+    inputs : names of the input columns (:data:`INPUT_COLUMNS`)
+    n_restarts : restarts of the marginal-likelihood optimiser per fit
+    """
+
+    def __init__(self, inputs: Sequence[str], n_restarts: int = 2) -> None:
+        unknown = [name for name in inputs if name not in INPUT_COLUMNS]
+        if unknown or not inputs:
+            raise ValueError(f"CSDM inputs must be a non-empty subset of {INPUT_COLUMNS}, got {list(inputs)}")
+        self.inputs = tuple(inputs)
+        self.n_restarts = int(n_restarts)
+        self.gps: list[Pipeline] = []
+
+    @classmethod
+    def from_pipelines(cls, inputs: Sequence[str], pipelines: Sequence[Pipeline]) -> CSDM:
+        """Wrap already fitted pipelines (one per output), e.g. loaded from MLflow."""
+        model = cls(inputs)
+        model.gps = list(pipelines)
+        return model
+
+    @property
+    def fitted(self) -> bool:
+        return bool(self.gps)
+
+    def fit(self, x: FloatArray, y: FloatArray, rng: np.random.Generator) -> CSDM:
+        """Fit one GP per output column.
+
+        Parameters
+        ----------
+        x : (N, n_inputs) float
+            Inputs in the order of ``self.inputs``.
+        y : (N,) or (N, M) float
+            Deviations, mm.
+        rng : seeds the optimiser restarts.
+        """
+        x = np.asarray(x, dtype=np.float64)
+        y2 = np.asarray(y, dtype=np.float64).reshape(len(x), -1)
+        if x.ndim != 2 or x.shape[1] != len(self.inputs):
+            raise ValueError(f"x must be (N, {len(self.inputs)}), got {x.shape}")
+        if len(x) < 2:
+            raise ValueError(f"a CSDM needs at least 2 samples, got {len(x)}")
+        if not (np.isfinite(x).all() and np.isfinite(y2).all()):
+            raise ValueError("CSDM training data hold NaN or infinite values")
+        self.gps = []
+        for m in range(y2.shape[1]):
+            gp = make_gp(x.shape[1], self.n_restarts, int(rng.integers(2**31 - 1)))
+            gp.fit(x, y2[:, m])
+            self.gps.append(gp)
+        return self
+
+    def predict_x(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Predictive mean and variance for raw inputs ``(K, n_inputs)``: ``(K, M)`` each."""
+        if not self.gps:
+            raise RuntimeError("the CSDM is not fitted")
+        means, variances = [], []
+        for gp in self.gps:
+            mean, std = gp.predict(np.asarray(x, dtype=np.float64), return_std=True)
+            means.append(mean)
+            variances.append(np.square(std))
+        return np.stack(means, axis=1), np.stack(variances, axis=1)
+
+    def predict(self, features: FloatArray, actions: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """The :class:`~pipeline.models.deviation.DeviationModel` face.
+
+        Returns the mean ``dz`` (first output) ``(K,)`` and the variance averaged over the
+        outputs ``(K,)`` (the paper's ``1/M sum_j sigma_j^2``).
+        """
+        mean, var = self.predict_x(model_inputs(features, actions, self.inputs))
+        return mean[:, 0], var.mean(axis=1)
+
+    def describe(self) -> dict[str, str]:
+        """Fitted kernels, one per output, as text (for logs)."""
+        return {f"kernel_{m}": str(gp[-1].kernel_) for m, gp in enumerate(self.gps)}

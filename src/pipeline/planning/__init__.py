@@ -1,0 +1,1 @@
+"""Planning: the MPC cost over CSAM rollouts, and optimizers that minimise it."""

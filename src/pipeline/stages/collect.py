@@ -1,0 +1,78 @@
+"""``grind collect``: the initial random data of one seed (Algorithm 1, lines 4-11)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import mlflow
+import pandas as pd
+import typer
+
+from pipeline import tracking
+from pipeline.algorithms.mbrl import collect_initial
+from pipeline.config import as_dict, check_range, load_section
+from pipeline.io.atomic import atomic_path
+from pipeline.sim.resistance import ResistanceModel
+from pipeline.stages.common import console, fail_cleanly, progress
+from pipeline.stages.shared import generators, load_prepared, make_simulator
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    """params.yaml section ``collect``."""
+
+    object: str = "A"
+    """The object MBRL learns on."""
+    n_init: int = 15
+    """N_init: random cutting surfaces."""
+    volume_range_mm: tuple[float, float] = (0.0, 4.0)
+    """Their V_geom range, mm (simulation: [0, 4]; real robot: [0.1, 2.0])."""
+
+    def validate(self) -> None:
+        check_range("collect.n_init", self.n_init, 2, 100_000)
+        lo, hi = self.volume_range_mm
+        check_range("collect.volume_range_mm[0]", lo, 0.0)
+        if hi <= lo:
+            raise ValueError(f"collect.volume_range_mm must be [lo, hi] with lo < hi, got {[lo, hi]}")
+
+
+def run(cfg: CollectConfig, sim_cfg: ResistanceModel, clouds_dir: Path, seed: int) -> pd.DataFrame:
+    """Collect the initial data set of one seed; returns its table (``episode = 0``)."""
+    obj = load_prepared(clouds_dir, cfg.object)
+    sim_rng, draw_rng = generators([seed, 1], 2)
+    sim = make_simulator(obj, sim_cfg, sim_rng)
+    with progress() as bar:
+        task = bar.add_task(f"collect {cfg.object} seed {seed}", total=cfg.n_init)
+        data = collect_initial(
+            sim, cfg.n_init, cfg.volume_range_mm, obj.lower, obj.upper, draw_rng,
+            on_step=lambda i: bar.update(task, completed=i),
+        )  # fmt: skip
+    data.insert(0, "seed", seed)
+    data.insert(0, "object", cfg.object)
+    return data
+
+
+@fail_cleanly
+def command(
+    params: Path = typer.Option(Path("params.yaml"), help="Params file."),
+    clouds_dir: Path = typer.Option(Path("data/clouds"), help="Output folder of `grind prepare`."),
+    seed: int = typer.Option(0, help="Seed of this initial data set."),
+    out: Path = typer.Option(Path("data/collect/seed0.parquet"), help="Parquet file to write."),
+) -> None:
+    """Execute N_init random cutting surfaces on a fresh workpiece and save them."""
+    cfg = load_section(params, "collect", CollectConfig)
+    sim_cfg = load_section(params, "sim", ResistanceModel)
+    with tracking.stage_run(
+        "collect",
+        f"collect-{cfg.object}-seed{seed}",
+        {"collect": as_dict(cfg), "sim": as_dict(sim_cfg), "seed": seed},
+        {"object": cfg.object, "seed": str(seed), "method": "Random"},
+    ):
+        data = run(cfg, sim_cfg, clouds_dir, seed)
+        with atomic_path(out) as tmp:
+            data.to_parquet(tmp, index=False)
+        tracking.log_curve("shape_error", data["shape_error"], start=1)
+        mlflow.log_metrics({"n_samples": len(data), "protective_stops": int(data["protective_stop"].sum())})
+    stops = int(data["protective_stop"].sum())
+    console.print(f"collect: {len(data)} random cuts on {cfg.object} ({stops} protective stops) -> {out}")

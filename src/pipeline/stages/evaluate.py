@@ -1,0 +1,262 @@
+"""``grind evaluate``: every method on the training object from the same initial shape.
+
+Proposed uses the last two episodes' CSDM of each seed (6 runs); Random, Geometric and
+Proposed-GT run 6 times too; run r of every method meets the same simulator noise. Writes
+``reports/metrics/<object>.json`` (``dvc metrics show``), the mean/std curves as CSV
+(``dvc plots show``) and every step of every run as parquet (for the report).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import mlflow
+import numpy as np
+import typer
+
+from pipeline import tracking
+from pipeline.algorithms.episode import Episode
+from pipeline.algorithms.evaluation import run_methods, summarize
+from pipeline.algorithms.policies import METHODS, MPCPolicy, Policy, RandomPolicy
+from pipeline.config import as_dict, check_range, load_section
+from pipeline.errors import InputError
+from pipeline.io.atomic import atomic_path, write_json_atomic
+from pipeline.models.csdm import CSDM
+from pipeline.models.deviation import TrueDeviation, ZeroDeviation
+from pipeline.planning.rollout import RolloutEvaluator
+from pipeline.sim.resistance import ResistanceModel
+from pipeline.stages.common import console, fail_cleanly, progress
+from pipeline.stages.mbrl import MBRLConfig
+from pipeline.stages.shared import (
+    MPCConfig,
+    PreparedObject,
+    alias_tag,
+    load_prepared,
+    make_mpc,
+    make_simulator,
+)
+
+
+@dataclass(frozen=True)
+class EvaluateConfig:
+    """params.yaml section ``evaluate``."""
+
+    object: str = "A"
+    """The object the CSDM was trained on."""
+    alpha: float = 3.0
+    """Which alpha's CSDMs Proposed uses."""
+    steps: int = 40
+    """T."""
+    runs: int = 6
+    """Runs per method (Proposed: 2 CSDMs x 3 seeds)."""
+    reference_margin: float = 0.15
+    """Reference line this fraction above Proposed-GT's mean final error."""
+    seed: int = 1000
+    """Seed of the evaluation runs."""
+    methods: tuple[str, ...] = METHODS
+    """Methods to compare."""
+
+    def validate(self) -> None:
+        check_range("evaluate.steps", self.steps, 1, 10_000)
+        check_range("evaluate.runs", self.runs, 2, 10_000)
+        check_range("evaluate.reference_margin", self.reference_margin, 0.0, 10.0)
+        bad = [m for m in self.methods if m not in METHODS]
+        if bad or "Proposed-GT" not in self.methods:
+            raise ValueError(
+                f"evaluate.methods must include Proposed-GT and name only {list(METHODS)}, "
+                f"got {list(self.methods)}"
+            )
+
+
+@dataclass(frozen=True)
+class LoadedCSDM:
+    model: CSDM
+    source: str
+    data_steps: int
+    reference_error: float
+
+
+def load_trained(
+    models_dir: Path, seeds: tuple[int, ...], alpha: float, episodes_back: int
+) -> list[LoadedCSDM]:
+    """The CSDMs of the last ``episodes_back`` episodes of each seed.
+
+    The final episode's comes from the MLflow registry by name and version (as
+    ``grind mbrl`` recorded them); earlier ones from the local model folders. If the
+    registry is unreachable the local copy of the final one is used, and that is said.
+    """
+    out = []
+    for seed in seeds:
+        folder = models_dir / alias_tag(seed, alpha)
+        info_path = folder / "registered.json"
+        if not info_path.is_file():
+            raise InputError("no trained CSDM here (run `grind mbrl` for this seed and alpha)", folder)
+        info = json.loads(info_path.read_text(encoding="utf-8"))
+        final = int(info["episode"])
+        for episode in range(final - episodes_back + 1, final + 1):
+            local = folder / f"episode_{episode:02d}"
+            if not local.is_dir():
+                raise InputError("CSDM model folder missing", local)
+            source = str(local)
+            if episode == final:
+                uri = f"models:/{info['name']}/{info['version']}"
+                try:
+                    model = tracking.load_csdm(uri)
+                    source = uri
+                except Exception as exc:  # registry gone or moved: the local copy is the same model
+                    console.print(f"evaluate: {uri} not loadable ({type(exc).__name__}); using {local}")
+                    model = tracking.load_csdm(local)
+            else:
+                model = tracking.load_csdm(local)
+            steps = int(info["data_steps"]) if episode == final else -1
+            out.append(LoadedCSDM(model, source, steps, float(info["reference_error"])))
+    return out
+
+
+def build_policies(
+    methods: tuple[str, ...],
+    obj: PreparedObject,
+    mpc_cfg: MPCConfig,
+    sim_cfg: ResistanceModel,
+    csdms: list[LoadedCSDM],
+    runs: int,
+    alpha: float,
+) -> dict[str, list[Policy]]:
+    """One policy per run and method; they share one cost evaluator (the target is the same)."""
+    evaluator = RolloutEvaluator(obj.target, mpc_cfg.overcut_penalty, mpc_cfg.backend)
+    own = make_mpc(mpc_cfg, obj, alpha, obj.initial_error, evaluator)
+    policies: dict[str, list[Policy]] = {}
+    for m in methods:
+        if m == "Random":
+            policies[m] = [RandomPolicy(obj.lower, obj.upper, obj.target)] * runs
+        elif m == "Geometric":
+            policies[m] = [MPCPolicy(m, own, ZeroDeviation())] * runs
+        elif m == "Proposed-GT":
+            policies[m] = [MPCPolicy(m, own, TrueDeviation(sim_cfg))] * runs
+        elif m == "Proposed":
+            if len(csdms) != runs:
+                raise InputError(f"Proposed needs {runs} CSDMs, found {len(csdms)}")
+            policies[m] = [
+                MPCPolicy(m, make_mpc(mpc_cfg, obj, alpha, c.reference_error, evaluator), c.model)
+                for c in csdms
+            ]
+    return policies
+
+
+def evaluate_object(
+    obj: PreparedObject,
+    methods: tuple[str, ...],
+    mpc_cfg: MPCConfig,
+    sim_cfg: ResistanceModel,
+    csdms: list[LoadedCSDM],
+    runs: int,
+    steps: int,
+    alpha: float,
+    seed: int,
+    margin: float,
+    label: str,
+) -> tuple[dict[str, Any], Any, Any, dict[str, list[Episode]]]:
+    """Run all methods on one object and summarise; returns (metrics, curves, steps, episodes)."""
+    policies = build_policies(methods, obj, mpc_cfg, sim_cfg, csdms, runs, alpha)
+
+    def make_sim(r: int):
+        return make_simulator(obj, sim_cfg, np.random.default_rng([seed, r]))
+
+    def plan_rng(method: str, r: int) -> np.random.Generator:
+        return np.random.default_rng([seed, r, 1 + methods.index(method)])
+
+    total = sum(len(p) for p in policies.values()) * steps
+    with progress() as bar:
+        task = bar.add_task(f"{label} {obj.name}", total=total)
+        done = {"n": 0}
+
+        def on_step(method: str, r: int, t: int) -> None:
+            done["n"] += 1
+            bar.update(task, completed=done["n"], description=f"{label} {obj.name}: {method} run {r + 1}")
+
+        episodes = run_methods(make_sim, policies, steps, plan_rng, on_step)
+    data_steps = {"Proposed": max((c.data_steps for c in csdms), default=0)}
+    metrics, curves, table = summarize(episodes, margin, data_steps)
+    metrics["object"] = obj.name
+    metrics["initial_shape_error"] = float(episodes[methods[0]][0].errors[0])
+    return metrics, curves, table, episodes
+
+
+def log_runs(
+    stage: str, obj_name: str, episodes: dict[str, list[Episode]], config: dict[str, Any], seed: int
+) -> None:
+    """One MLflow run per (method, run) with the shape error per step."""
+    for method, eps in episodes.items():
+        for r, e in enumerate(eps):
+            tags = {"object": obj_name, "method": method, "seed": str(seed + r), "run": str(r)}
+            with tracking.stage_run(stage, f"{stage}-{obj_name}-{method}-run{r}", config, tags):
+                tracking.log_curve("shape_error", e.errors)
+                mlflow.log_metric("final_shape_error", float(e.errors[-1]))
+                mlflow.log_metric("protective_stops", float(e.steps["protective_stop"].sum()))
+
+
+def write_outputs(
+    metrics: dict[str, Any], curves: Any, table: Any, metrics_out: Path, curves_out: Path, runs_out: Path
+) -> None:
+    with atomic_path(curves_out) as tmp:
+        curves.to_csv(tmp, index=False)
+    with atomic_path(runs_out) as tmp:
+        table.to_parquet(tmp, index=False)
+    write_json_atomic(metrics_out, metrics)
+
+
+def print_summary(metrics: dict[str, Any]) -> None:
+    """The headline numbers, one line per method."""
+    console.print(
+        f"{metrics['object']}: reference line {metrics['reference_line']:.4f} "
+        f"(start {metrics['initial_shape_error']:.4f})"
+    )
+    for m, v in metrics.items():
+        if not isinstance(v, dict):
+            continue
+        p = v["p_value_vs_proposed"]
+        rate = v["t1_prediction_error_rate_pct_mean"]
+        console.print(
+            f"  {m:12s} final {v['final_shape_error_mean']:.4f} ± {v['final_shape_error_std'] or 0:.4f}"
+            f"  steps-to-ref {v['steps_to_reference_mean']:.1f}"
+            f"  p={'—' if p is None else f'{p:.2g}'}"
+            f"  t1 rate {'—' if rate is None else f'{rate:.2f} %'}"
+            f"  t1 |dz| {v['t1_deviation_mm_mean']:.2f} mm  data {v['data_steps']}"
+        )
+
+
+@fail_cleanly
+def command(
+    params: Path = typer.Option(Path("params.yaml"), help="Params file."),
+    clouds_dir: Path = typer.Option(Path("data/clouds"), help="Output folder of `grind prepare`."),
+    models_dir: Path = typer.Option(
+        Path("models/csdm/A"), help="Folder of the mbrl outputs (one per seed and alpha)."
+    ),
+    metrics_out: Path = typer.Option(Path("reports/metrics/A.json"), help="Metrics JSON."),
+    curves_out: Path = typer.Option(Path("reports/curves/A.csv"), help="Per-step mean/std curves."),
+    runs_out: Path = typer.Option(Path("reports/runs/A.parquet"), help="Every step of every run."),
+) -> None:
+    """Compare Random, Geometric, Proposed and Proposed-GT on the training object."""
+    cfg = load_section(params, "evaluate", EvaluateConfig)
+    mbrl_cfg = load_section(params, "mbrl", MBRLConfig)
+    mpc_cfg = load_section(params, "mpc", MPCConfig)
+    sim_cfg = load_section(params, "sim", ResistanceModel)
+    obj = load_prepared(clouds_dir, cfg.object)
+    per_seed = max(1, cfg.runs // len(mbrl_cfg.seeds))
+    csdms = load_trained(models_dir, mbrl_cfg.seeds, cfg.alpha, per_seed) if "Proposed" in cfg.methods else []
+    metrics, curves, table, episodes = evaluate_object(
+        obj, cfg.methods, mpc_cfg, sim_cfg, csdms, cfg.runs, cfg.steps, cfg.alpha, cfg.seed,
+        cfg.reference_margin, "evaluate",
+    )  # fmt: skip
+    config = {
+        "evaluate": as_dict(cfg),
+        "mpc": as_dict(mpc_cfg),
+        "sim": as_dict(sim_cfg),
+        "mbrl.seeds": mbrl_cfg.seeds,
+    }
+    log_runs("evaluate", obj.name, episodes, config, cfg.seed)
+    write_outputs(metrics, curves, table, metrics_out, curves_out, runs_out)
+    print_summary(metrics)

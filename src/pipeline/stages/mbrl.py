@@ -1,0 +1,148 @@
+"""``grind mbrl``: MBRL episodes for one (seed, alpha) (Algorithm 1, lines 12-24).
+
+Writes, into ``--out-dir`` (replaced whole, atomically): each episode's CSDM in MLflow's
+model format (``episode_XX/``), all data so far (``data.parquet``), the learning curve
+(``learning_curve.csv``) and ``registered.json`` (the final CSDM's registered name and
+version). ``--curve`` gets the learning curve as JSON for ``dvc metrics``/``dvc plots``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import mlflow
+import pandas as pd
+import typer
+
+from pipeline import tracking
+from pipeline.algorithms.mbrl import EpisodeOutcome, run_mbrl
+from pipeline.config import as_dict, check_range, load_section
+from pipeline.errors import InputError
+from pipeline.io.atomic import atomic_dir, write_json_atomic
+from pipeline.sim.resistance import ResistanceModel
+from pipeline.stages.collect import CollectConfig
+from pipeline.stages.common import console, fail_cleanly, progress
+from pipeline.stages.shared import (
+    CSDMConfig,
+    MPCConfig,
+    alias_tag,
+    generators,
+    load_prepared,
+    make_mpc,
+    make_simulator,
+)
+
+
+@dataclass(frozen=True)
+class MBRLConfig:
+    """params.yaml section ``mbrl``."""
+
+    seeds: tuple[int, ...] = (0, 1, 2)
+    """Initial data sets (one ``collect`` output each)."""
+    alphas: tuple[float, ...] = (3.0,)
+    """Variance scales alpha to learn with (paper, simulation: 3.0)."""
+    n_episodes: int = 12
+    """N_episode."""
+    steps: int = 40
+    """T: steps per episode."""
+
+    def validate(self) -> None:
+        if not self.seeds or not self.alphas:
+            raise ValueError("mbrl.seeds and mbrl.alphas must not be empty")
+        for a in self.alphas:
+            check_range("mbrl.alphas[]", a, 0.0)
+        check_range("mbrl.n_episodes", self.n_episodes, 1, 10_000)
+        check_range("mbrl.steps", self.steps, 1, 10_000)
+
+
+def read_data(path: Path) -> pd.DataFrame:
+    """A collect/mbrl parquet table; a missing or corrupt file is one clear line."""
+    if not path.is_file():
+        raise InputError("data file not found (run `grind collect` first)", path)
+    try:
+        data = pd.read_parquet(path)
+    except Exception as exc:  # pyarrow raises several types for a corrupt file
+        raise InputError(f"not a readable parquet file ({type(exc).__name__})", path) from None
+    needed = {"V_geom", "roll", "dz", "protective_stop"}
+    if not needed <= set(data.columns):
+        raise InputError(f"missing columns {sorted(needed - set(data.columns))}", path)
+    return data
+
+
+@fail_cleanly
+def command(
+    params: Path = typer.Option(Path("params.yaml"), help="Params file."),
+    clouds_dir: Path = typer.Option(Path("data/clouds"), help="Output folder of `grind prepare`."),
+    data: Path = typer.Option(Path("data/collect/seed0.parquet"), help="Initial data of this seed."),
+    seed: int = typer.Option(0, help="Seed (the initial data set's)."),
+    alpha: float = typer.Option(3.0, help="Variance scale alpha."),
+    out_dir: Path = typer.Option(Path("models/csdm/A/seed0-alpha3"), help="Folder for models and data."),
+    curve: Path = typer.Option(Path("reports/mbrl/seed0-alpha3.json"), help="Learning curve JSON."),
+) -> None:
+    """Run the MBRL episodes of one initial data set and one alpha, logging to MLflow."""
+    collect_cfg = load_section(params, "collect", CollectConfig)
+    cfg = load_section(params, "mbrl", MBRLConfig)
+    mpc_cfg = load_section(params, "mpc", MPCConfig)
+    csdm_cfg = load_section(params, "csdm", CSDMConfig)
+    sim_cfg = load_section(params, "sim", ResistanceModel)
+    initial = read_data(data)
+    obj = load_prepared(clouds_dir, collect_cfg.object)
+    tag = alias_tag(seed, alpha)
+    sim_rng, loop_rng = generators([seed, 2, round(alpha * 1000)], 2)
+    sim = make_simulator(obj, sim_cfg, sim_rng)
+    mpc = make_mpc(mpc_cfg, obj, alpha, obj.initial_error)
+    config = {
+        "collect": as_dict(collect_cfg), "mbrl": as_dict(cfg), "mpc": as_dict(mpc_cfg),
+        "csdm": as_dict(csdm_cfg), "sim": as_dict(sim_cfg), "seed": seed, "alpha": alpha,
+    }  # fmt: skip
+    model_name = f"csdm-{collect_cfg.object}"
+    with (
+        tracking.stage_run(
+            "mbrl", f"mbrl-{collect_cfg.object}-{tag}", config,
+            {"object": collect_cfg.object, "seed": str(seed), "alpha": f"{alpha:g}", "method": "Proposed"},
+        ) as run,
+        atomic_dir(out_dir) as tmp,
+        progress() as bar,
+    ):  # fmt: skip
+        task = bar.add_task(f"mbrl {collect_cfg.object} {tag}", total=cfg.n_episodes * cfg.steps)
+        curve_rows: list[dict[str, float]] = []
+        uris: dict[int, str] = {}
+
+        def on_episode(outcome: EpisodeOutcome) -> None:
+            e = outcome.episode
+            errors = outcome.result.errors
+            tracking.log_curve(f"shape_error_ep{e:02d}", errors)
+            mlflow.log_metric("learning_curve", float(errors[-1]), step=e)
+            mlflow.log_metric("data_steps", float((~outcome.data["protective_stop"]).sum()), step=e)
+            tracking.save_csdm(outcome.csdm, tmp / f"episode_{e:02d}")
+            uris[e] = tracking.log_csdm(outcome.csdm, f"csdm_ep{e:02d}", step=e)
+            stops = int(outcome.result.steps["protective_stop"].sum())
+            curve_rows.append({"episode": e, "shape_error": float(errors[-1]), "protective_stops": stops})
+            console.print(
+                f"mbrl {tag}: episode {e}: shape error {errors[0]:.3f} -> {errors[-1]:.3f}, {stops} stops"
+            )
+
+        outcomes = run_mbrl(
+            initial, sim, mpc, csdm_cfg.inputs, cfg.n_episodes, cfg.steps, csdm_cfg.n_restarts, loop_rng,
+            on_episode=on_episode,
+            on_step=lambda e, t: bar.update(task, completed=(e - 1) * cfg.steps + t),
+        )  # fmt: skip
+        final = outcomes[-1]
+        final.data.to_parquet(tmp / "data.parquet", index=False)
+        pd.DataFrame(curve_rows).to_csv(tmp / "learning_curve.csv", index=False)
+        version = tracking.register_csdm(uris[final.episode], model_name, tag)
+        registered = {
+            "name": model_name, "version": version, "alias": tag, "run_id": run.info.run_id,
+            "episode": final.episode, "inputs": list(csdm_cfg.inputs),
+            "data_steps": int((~final.data["protective_stop"]).sum()),
+            "reference_error": obj.initial_error,
+        }  # fmt: skip
+        (tmp / "registered.json").write_text(json.dumps(registered, indent=2) + "\n", encoding="utf-8")
+    write_json_atomic(
+        curve,
+        {"seed": seed, "alpha": alpha, "object": collect_cfg.object, "learning_curve": curve_rows,
+         "final_shape_error": curve_rows[-1]["shape_error"]},
+    )  # fmt: skip
+    console.print(f"mbrl: registered {model_name} v{version} as @{tag}; models in {out_dir}")

@@ -1,0 +1,215 @@
+"""MLflow: where runs go, what each run carries, and the CSDM models.
+
+Default store: a SQLite file ``mlflow.db`` at the repository root, by absolute path, so that
+``dvc exp run --queue`` and ``--temp`` runs (which run in a copy under ``.dvc/tmp/exps``) log
+to the same place; ``MLFLOW_TRACKING_URI`` overrides it. Artifacts go to ``mlartifacts/``
+beside it. One experiment per stage; every run carries the stage's whole config as params and
+tags with the git commit and the DVC experiment name.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import subprocess
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+import mlflow
+import numpy as np
+import pandas as pd
+
+from pipeline.models.csdm import CSDM
+
+SKOPS_TRUSTED_TYPES = [
+    "sklearn.gaussian_process.kernels.ConstantKernel",
+    "sklearn.gaussian_process.kernels.RBF",
+    "sklearn.gaussian_process.kernels.WhiteKernel",
+    "sklearn.gaussian_process.kernels.Sum",
+    "sklearn.gaussian_process.kernels.Product",
+    "sklearn.gaussian_process.kernels.Hyperparameter",
+]
+"""Kernel classes a CSDM's GP holds; skops refuses to load types not listed as trusted."""
+
+
+def repo_root(start: str | Path | None = None) -> Path:
+    """The repository root, seen through DVC's temporary experiment copies.
+
+    ``dvc exp run --temp`` and queued experiments run in ``<root>/.dvc/tmp/exps/<tmp>``; the
+    root of such a copy is the original repository's.
+    """
+    here = Path(start or Path.cwd()).resolve()
+    text = str(here)
+    marker = f"{os.sep}.dvc{os.sep}tmp{os.sep}exps{os.sep}"
+    if marker in text:
+        return Path(text.split(marker)[0])
+    for candidate in (here, *here.parents):
+        if (candidate / ".dvc").is_dir() or (candidate / ".git").exists():
+            return candidate
+    return here
+
+
+def tracking_uri() -> str:
+    """``MLFLOW_TRACKING_URI`` if set, else the repository's SQLite store by absolute path."""
+    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{repo_root() / 'mlflow.db'}"
+
+
+def _artifact_root() -> str | None:
+    uri = tracking_uri()
+    if uri.startswith("sqlite:///"):
+        return (Path(uri.removeprefix("sqlite:///")).parent / "mlartifacts").as_uri()
+    return None
+
+
+def git_commit() -> str:
+    """The current git commit, or ``unknown`` outside a repository."""
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True, timeout=10
+        )
+        return out.stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def flatten(params: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
+    """Nested config as flat ``a.b.c -> str`` params (MLflow values are strings)."""
+    flat: dict[str, str] = {}
+    for key, value in params.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            flat.update(flatten(value, f"{name}."))
+        else:
+            flat[name] = str(value)[:6000]
+    return flat
+
+
+def _experiment_id(name: str) -> str:
+    exp = mlflow.get_experiment_by_name(name)
+    if exp is not None:
+        return exp.experiment_id
+    return mlflow.create_experiment(name, artifact_location=_artifact_root())
+
+
+@contextlib.contextmanager
+def stage_run(
+    stage: str, run_name: str, params: Mapping[str, Any], tags: Mapping[str, str] | None = None
+) -> Iterator[mlflow.ActiveRun]:
+    """An MLflow run in the stage's experiment, with params and provenance tags."""
+    mlflow.set_tracking_uri(tracking_uri())
+    experiment_id = _experiment_id(f"grind-{stage}")
+    all_tags = {
+        "stage": stage,
+        "git_commit": git_commit(),
+        "dvc_experiment": os.environ.get("DVC_EXP_NAME", "workspace"),
+        **(tags or {}),
+    }
+    with mlflow.start_run(experiment_id=experiment_id, run_name=run_name, tags=all_tags) as run:
+        mlflow.log_params(flatten(params))
+        yield run
+
+
+def log_curve(name: str, values: Any, start: int = 0) -> None:
+    """Log a curve as one metric with ``step = start + i``."""
+    for i, value in enumerate(np.asarray(values, dtype=np.float64)):
+        if np.isfinite(value):
+            mlflow.log_metric(name, float(value), step=start + i)
+
+
+def _requirements() -> list[str]:
+    """Pinned requirements of a CSDM model (given, so MLflow does not infer them slowly)."""
+    from importlib.metadata import version
+
+    return [f"{name}=={version(name)}" for name in ("scikit-learn", "skops", "numpy", "scipy")]
+
+
+def _example(csdm: CSDM) -> pd.DataFrame:
+    centre = np.zeros((1, len(csdm.inputs)))
+    scaler = csdm.gps[0][0]
+    centre[0] = scaler.mean_
+    return pd.DataFrame(centre, columns=list(csdm.inputs))
+
+
+def _signature(csdm: CSDM) -> Any:
+    from mlflow.models import infer_signature
+
+    example = _example(csdm)
+    return infer_signature(example, csdm.gps[0].predict(example.to_numpy()))
+
+
+def save_csdm(csdm: CSDM, path: str | Path) -> Path:
+    """Save a one-output CSDM in MLflow's model format (sklearn flavour) at ``path``.
+
+    The directory is written beside its destination and renamed into place, so an
+    interrupted save leaves the previous model.
+    """
+    import shutil
+    import tempfile
+
+    import mlflow.sklearn
+
+    dest = Path(path)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", dir=dest.parent))
+    shutil.rmtree(tmp)
+    try:
+        mlflow.sklearn.save_model(
+            csdm.gps[0],
+            str(tmp),
+            signature=_signature(csdm),
+            input_example=_example(csdm),
+            serialization_format="skops",
+            skops_trusted_types=SKOPS_TRUSTED_TYPES,
+            pip_requirements=_requirements(),
+        )
+        if dest.exists():
+            shutil.rmtree(dest)
+        tmp.rename(dest)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp)
+    return dest
+
+
+def log_csdm(csdm: CSDM, name: str, step: int = 0) -> str:
+    """Log a CSDM to the active run; returns the model URI."""
+    import mlflow.sklearn
+
+    info = mlflow.sklearn.log_model(
+        csdm.gps[0],
+        name=name,
+        signature=_signature(csdm),
+        input_example=_example(csdm),
+        serialization_format="skops",
+        skops_trusted_types=SKOPS_TRUSTED_TYPES,
+        pip_requirements=_requirements(),
+        step=step,
+    )
+    return str(info.model_uri)
+
+
+def register_csdm(model_uri: str, name: str, alias: str) -> int:
+    """Register a logged CSDM under ``name`` and point ``alias`` at it; returns the version."""
+    from mlflow import MlflowClient
+
+    version = mlflow.register_model(model_uri, name)
+    MlflowClient().set_registered_model_alias(name, alias, version.version)
+    return int(version.version)
+
+
+def load_csdm(uri_or_path: str | Path) -> CSDM:
+    """Load a CSDM from a local MLflow model directory or a ``models:/`` URI.
+
+    The input column names come from the model's signature.
+    """
+    import mlflow.sklearn
+    from mlflow.models import get_model_info
+
+    uri = str(uri_or_path)
+    if uri.startswith("models:/"):
+        mlflow.set_tracking_uri(tracking_uri())
+    info = get_model_info(uri)
+    inputs = info.signature.inputs.input_names()
+    pipeline = mlflow.sklearn.load_model(uri)
+    return CSDM.from_pipelines(inputs, [pipeline])
