@@ -83,3 +83,13 @@ evaluate:
   reference_margin: 0.15      # reference line 15 % above Proposed-GT's mean final error
   seed: 1000                  # seeds of the evaluation runs (simulator noise and planning)
   methods: [Random, Geometric, Proposed, Proposed-GT]
+
+# Generalization (paper, Figs. 9-10): the CSDM learned on collect.object, unchanged.
+generalize:
+  objects: [B, C]
+  alpha: 3.0                  # which alpha's CSDMs Proposed uses
+  steps: 40                   # T
+  runs_per_model: 2           # final CSDM of each seed, twice: 6 runs
+  reference_margin: 0.15
+  seed: 2000
+  methods: [Random, Geometric, Proposed, Proposed-GT]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from pipeline.stages import bench, prepare
+from pipeline.stages import bench, collect, evaluate, generalize, mbrl, prepare
 
 app = typer.Typer(
     name="grind",
@@ -21,6 +21,10 @@ def _root() -> None:
 
 
 app.command("prepare")(prepare.command)
+app.command("collect")(collect.command)
+app.command("mbrl")(mbrl.command)
+app.command("evaluate")(evaluate.command)
+app.command("generalize")(generalize.command)
 app.command("bench")(bench.command)
 
 

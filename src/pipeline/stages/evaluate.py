@@ -33,10 +33,10 @@ from pipeline.stages.mbrl import MBRLConfig
 from pipeline.stages.shared import (
     MPCConfig,
     PreparedObject,
-    alias_tag,
     load_prepared,
     make_mpc,
     make_simulator,
+    run_tag,
 )
 
 
@@ -90,7 +90,7 @@ def load_trained(
     """
     out = []
     for seed in seeds:
-        folder = models_dir / alias_tag(seed, alpha)
+        folder = models_dir / run_tag(seed, alpha)
         info_path = folder / "registered.json"
         if not info_path.is_file():
             raise InputError("no trained CSDM here (run `grind mbrl` for this seed and alpha)", folder)

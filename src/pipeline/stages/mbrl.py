@@ -27,11 +27,12 @@ from pipeline.stages.common import console, fail_cleanly, progress
 from pipeline.stages.shared import (
     CSDMConfig,
     MPCConfig,
-    alias_tag,
     generators,
     load_prepared,
     make_mpc,
     make_simulator,
+    registry_alias,
+    run_tag,
 )
 
 
@@ -78,8 +79,8 @@ def command(
     data: Path = typer.Option(Path("data/collect/seed0.parquet"), help="Initial data of this seed."),
     seed: int = typer.Option(0, help="Seed (the initial data set's)."),
     alpha: float = typer.Option(3.0, help="Variance scale alpha."),
-    out_dir: Path = typer.Option(Path("models/csdm/A/seed0-alpha3"), help="Folder for models and data."),
-    curve: Path = typer.Option(Path("reports/mbrl/seed0-alpha3.json"), help="Learning curve JSON."),
+    out_dir: Path = typer.Option(Path("models/csdm/A/seed0-alpha3.0"), help="Folder for models and data."),
+    curve: Path = typer.Option(Path("reports/mbrl/seed0-alpha3.0.json"), help="Learning curve JSON."),
 ) -> None:
     """Run the MBRL episodes of one initial data set and one alpha, logging to MLflow."""
     collect_cfg = load_section(params, "collect", CollectConfig)
@@ -89,7 +90,7 @@ def command(
     sim_cfg = load_section(params, "sim", ResistanceModel)
     initial = read_data(data)
     obj = load_prepared(clouds_dir, collect_cfg.object)
-    tag = alias_tag(seed, alpha)
+    tag = run_tag(seed, alpha)
     sim_rng, loop_rng = generators([seed, 2, round(alpha * 1000)], 2)
     sim = make_simulator(obj, sim_cfg, sim_rng)
     mpc = make_mpc(mpc_cfg, obj, alpha, obj.initial_error)
@@ -132,9 +133,10 @@ def command(
         final = outcomes[-1]
         final.data.to_parquet(tmp / "data.parquet", index=False)
         pd.DataFrame(curve_rows).to_csv(tmp / "learning_curve.csv", index=False)
-        version = tracking.register_csdm(uris[final.episode], model_name, tag)
+        version = tracking.register_csdm(uris[final.episode], model_name, registry_alias(seed, alpha))
         registered = {
-            "name": model_name, "version": version, "alias": tag, "run_id": run.info.run_id,
+            "name": model_name, "version": version, "alias": registry_alias(seed, alpha),
+            "object": collect_cfg.object, "run_id": run.info.run_id,
             "episode": final.episode, "inputs": list(csdm_cfg.inputs),
             "data_steps": int((~final.data["protective_stop"]).sum()),
             "reference_error": obj.initial_error,
@@ -145,4 +147,6 @@ def command(
         {"seed": seed, "alpha": alpha, "object": collect_cfg.object, "learning_curve": curve_rows,
          "final_shape_error": curve_rows[-1]["shape_error"]},
     )  # fmt: skip
-    console.print(f"mbrl: registered {model_name} v{version} as @{tag}; models in {out_dir}")
+    console.print(
+        f"mbrl: registered {model_name} v{version} as @{registry_alias(seed, alpha)}; models in {out_dir}"
+    )

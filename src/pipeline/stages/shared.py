@@ -134,6 +134,11 @@ def generators(seed: int | tuple[int, ...] | list[int], n: int) -> list[np.rando
     return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(n)]
 
 
-def alias_tag(seed: int, alpha: float) -> str:
-    """``seed0-alpha3p0``: a name for a (seed, alpha) pair usable in paths and MLflow aliases."""
-    return f"seed{seed}-alpha{alpha:g}".replace(".", "p")
+def run_tag(seed: int, alpha: float) -> str:
+    """``seed0-alpha3.0``: the folder name of one (seed, alpha) pair, as dvc.yaml writes it."""
+    return f"seed{seed}-alpha{float(alpha)}"
+
+
+def registry_alias(seed: int, alpha: float) -> str:
+    """``seed0-alpha3p0``: :func:`run_tag` as an MLflow alias (letters, digits, ``_``, ``-``)."""
+    return run_tag(seed, alpha).replace(".", "p")

@@ -1,0 +1,100 @@
+"""``grind generalize``: the CSDM learned on the training object, used unchanged on others.
+
+Proposed uses the final-episode CSDM of each seed, twice each (6 runs); Random, Geometric
+and Proposed-GT run beside it, T steps, with the same curves, reference line, steps to
+reference and paired t-tests as ``evaluate``. Writes ``<metrics-dir>/<object>.json`` with the
+keys of ``A.json``, ``<curves-dir>/<object>.csv`` and ``<runs-dir>/<object>.parquet``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import typer
+
+from pipeline.algorithms.policies import METHODS
+from pipeline.config import as_dict, check_range, load_section
+from pipeline.sim.resistance import ResistanceModel
+from pipeline.stages.common import fail_cleanly
+from pipeline.stages.evaluate import evaluate_object, load_trained, log_runs, print_summary, write_outputs
+from pipeline.stages.mbrl import MBRLConfig
+from pipeline.stages.shared import MPCConfig, load_prepared
+
+
+@dataclass(frozen=True)
+class GeneralizeConfig:
+    """params.yaml section ``generalize``."""
+
+    objects: tuple[str, ...] = ("B", "C")
+    """Objects the CSDM never saw."""
+    alpha: float = 3.0
+    """Which alpha's CSDMs Proposed uses."""
+    steps: int = 40
+    """T."""
+    runs_per_model: int = 2
+    """Runs per seed's final CSDM (paper: 3 seeds x 2 runs = 6)."""
+    reference_margin: float = 0.15
+    """Reference line this fraction above Proposed-GT's mean final error."""
+    seed: int = 2000
+    """Seed of the runs."""
+    methods: tuple[str, ...] = METHODS
+    """Methods to compare."""
+
+    def validate(self) -> None:
+        if not self.objects:
+            raise ValueError("generalize.objects must not be empty")
+        check_range("generalize.steps", self.steps, 1, 10_000)
+        check_range("generalize.runs_per_model", self.runs_per_model, 1, 1000)
+        check_range("generalize.reference_margin", self.reference_margin, 0.0, 10.0)
+        bad = [m for m in self.methods if m not in METHODS]
+        if bad or "Proposed-GT" not in self.methods:
+            raise ValueError(
+                f"generalize.methods must include Proposed-GT and name only {list(METHODS)}, "
+                f"got {list(self.methods)}"
+            )
+
+
+@fail_cleanly
+def command(
+    params: Path = typer.Option(Path("params.yaml"), help="Params file."),
+    object_names: list[str] = typer.Option(
+        [], "--object", help="Object(s) to run (default: generalize.objects of the params)."
+    ),
+    clouds_dir: Path = typer.Option(Path("data/clouds"), help="Output folder of `grind prepare`."),
+    models_dir: Path = typer.Option(
+        Path("models/csdm/A"), help="Folder of the mbrl outputs of the training object."
+    ),
+    metrics_dir: Path = typer.Option(Path("reports/metrics"), help="Folder for <object>.json."),
+    curves_dir: Path = typer.Option(Path("reports/curves"), help="Folder for <object>.csv."),
+    runs_dir: Path = typer.Option(Path("reports/runs"), help="Folder for <object>.parquet."),
+) -> None:
+    """Use the training object's CSDM unchanged on other objects, beside the other methods."""
+    cfg = load_section(params, "generalize", GeneralizeConfig)
+    mbrl_cfg = load_section(params, "mbrl", MBRLConfig)
+    mpc_cfg = load_section(params, "mpc", MPCConfig)
+    sim_cfg = load_section(params, "sim", ResistanceModel)
+    objects = [load_prepared(clouds_dir, name) for name in (object_names or cfg.objects)]
+    runs = cfg.runs_per_model * len(mbrl_cfg.seeds)
+    csdms = []
+    if "Proposed" in cfg.methods:
+        finals = load_trained(models_dir, mbrl_cfg.seeds, cfg.alpha, 1)
+        csdms = [c for c in finals for _ in range(cfg.runs_per_model)]
+    config = {
+        "generalize": as_dict(cfg),
+        "mpc": as_dict(mpc_cfg),
+        "sim": as_dict(sim_cfg),
+        "mbrl.seeds": mbrl_cfg.seeds,
+    }
+    for obj in objects:
+        metrics, curves, table, episodes = evaluate_object(
+            obj, cfg.methods, mpc_cfg, sim_cfg, csdms, runs, cfg.steps, cfg.alpha, cfg.seed,
+            cfg.reference_margin, "generalize",
+        )  # fmt: skip
+        log_runs("generalize", obj.name, episodes, config, cfg.seed)
+        write_outputs(
+            metrics, curves, table,
+            metrics_dir / f"{obj.name}.json", curves_dir / f"{obj.name}.csv",
+            runs_dir / f"{obj.name}.parquet",
+        )  # fmt: skip
+        print_summary(metrics)
