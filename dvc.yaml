@@ -71,6 +71,8 @@ stages:
       --metrics-out reports/metrics/${evaluate.object}.json
       --curves-out reports/curves/${evaluate.object}.csv
       --runs-out reports/runs/${evaluate.object}.parquet
+      --shapes-dir reports/shapes/${evaluate.object}
+      --first-actions-out reports/first_actions/${evaluate.object}.csv
     deps:
       - data/clouds
       - models/csdm/${collect.object}
@@ -87,6 +89,8 @@ stages:
       - sim
     outs:
       - reports/runs/${evaluate.object}.parquet
+      - reports/shapes/${evaluate.object}
+      - reports/first_actions/${evaluate.object}.csv
     metrics:
       - reports/metrics/${evaluate.object}.json:
           cache: false
@@ -101,6 +105,7 @@ stages:
         grind generalize --params params.yaml --object ${item} --clouds-dir data/clouds
         --models-dir models/csdm/${collect.object}
         --metrics-dir reports/metrics --curves-dir reports/curves --runs-dir reports/runs
+        --shapes-dir reports/shapes
       deps:
         - data/clouds
         - models/csdm/${collect.object}
@@ -118,6 +123,7 @@ stages:
         - sim
       outs:
         - reports/runs/${item}.parquet
+        - reports/shapes/${item}
       metrics:
         - reports/metrics/${item}.json:
             cache: false

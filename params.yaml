@@ -83,6 +83,7 @@ evaluate:
   reference_margin: 0.15      # reference line 15 % above Proposed-GT's mean final error
   seed: 1000                  # seeds of the evaluation runs (simulator noise and planning)
   methods: [Random, Geometric, Proposed, Proposed-GT]
+  first_step_plannings: 600   # plannings from the initial shape for the first-plane distribution
 
 # Generalization (paper, Figs. 9-10): the CSDM learned on collect.object, unchanged.
 generalize:

@@ -9,12 +9,14 @@ Proposed-GT run 6 times too; run r of every method meets the same simulator nois
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import mlflow
 import numpy as np
+import pandas as pd
 import typer
 
 from pipeline import tracking
@@ -24,6 +26,7 @@ from pipeline.algorithms.policies import METHODS, MPCPolicy, Policy, RandomPolic
 from pipeline.config import as_dict, check_range, load_section
 from pipeline.errors import InputError
 from pipeline.io.atomic import atomic_path, write_json_atomic
+from pipeline.io.clouds import write_cloud
 from pipeline.models.csdm import CSDM
 from pipeline.models.deviation import TrueDeviation, ZeroDeviation
 from pipeline.planning.rollout import RolloutEvaluator
@@ -58,8 +61,12 @@ class EvaluateConfig:
     """Seed of the evaluation runs."""
     methods: tuple[str, ...] = METHODS
     """Methods to compare."""
+    first_step_plannings: int = 600
+    """Plannings from the initial shape whose first plane the report's distribution shows
+    (Geometric against Proposed; paper: 600). 0 skips it."""
 
     def validate(self) -> None:
+        check_range("evaluate.first_step_plannings", self.first_step_plannings, 0, 100_000)
         check_range("evaluate.steps", self.steps, 1, 10_000)
         check_range("evaluate.runs", self.runs, 2, 10_000)
         check_range("evaluate.reference_margin", self.reference_margin, 0.0, 10.0)
@@ -185,6 +192,26 @@ def evaluate_object(
     return metrics, curves, table, episodes
 
 
+def first_actions(
+    policies: dict[str, list[Policy]], obj: PreparedObject, n: int, seed: int, methods: tuple[str, ...]
+) -> pd.DataFrame:
+    """The first plane chosen in ``n`` independent plannings from the initial shape.
+
+    Proposed cycles through its CSDMs. Returns columns ``method, roll, pitch, z``.
+    """
+    rows = []
+    chosen = [m for m in methods if m in policies and m in ("Geometric", "Proposed")]
+    with progress() as bar:
+        task = bar.add_task(f"first-step plannings on {obj.name}", total=n * len(chosen))
+        for m in chosen:
+            for i in range(n):
+                policy = policies[m][i % len(policies[m])]
+                a = policy.act(obj.initial, np.random.default_rng([seed, 7, i])).action
+                rows.append({"method": m, "roll": a[0], "pitch": a[1], "z": a[2]})
+                bar.advance(task)
+    return pd.DataFrame(rows, columns=["method", "roll", "pitch", "z"])
+
+
 def log_runs(
     stage: str, obj_name: str, episodes: dict[str, list[Episode]], config: dict[str, Any], seed: int
 ) -> None:
@@ -199,8 +226,18 @@ def log_runs(
 
 
 def write_outputs(
-    metrics: dict[str, Any], curves: Any, table: Any, metrics_out: Path, curves_out: Path, runs_out: Path
+    metrics: dict[str, Any],
+    curves: Any,
+    table: Any,
+    episodes: dict[str, list[Episode]],
+    metrics_out: Path,
+    curves_out: Path,
+    runs_out: Path,
+    shapes_dir: Path,
 ) -> None:
+    """Curves CSV, runs parquet, the first run's final cloud per method, then the metrics."""
+    for method, eps in episodes.items():
+        write_cloud(shapes_dir / f"{method}.ply", eps[0].final_cloud)
     with atomic_path(curves_out) as tmp:
         curves.to_csv(tmp, index=False)
     with atomic_path(runs_out) as tmp:
@@ -238,8 +275,13 @@ def command(
     metrics_out: Path = typer.Option(Path("reports/metrics/A.json"), help="Metrics JSON."),
     curves_out: Path = typer.Option(Path("reports/curves/A.csv"), help="Per-step mean/std curves."),
     runs_out: Path = typer.Option(Path("reports/runs/A.parquet"), help="Every step of every run."),
+    shapes_dir: Path = typer.Option(Path("reports/shapes/A"), help="Final cloud of each method (first run)."),
+    first_actions_out: Path = typer.Option(
+        Path("reports/first_actions/A.csv"), help="First planes of repeated plannings from the initial shape."
+    ),
 ) -> None:
     """Compare Random, Geometric, Proposed and Proposed-GT on the training object."""
+    started = time.perf_counter()
     cfg = load_section(params, "evaluate", EvaluateConfig)
     mbrl_cfg = load_section(params, "mbrl", MBRLConfig)
     mpc_cfg = load_section(params, "mpc", MPCConfig)
@@ -258,5 +300,11 @@ def command(
         "mbrl.seeds": mbrl_cfg.seeds,
     }
     log_runs("evaluate", obj.name, episodes, config, cfg.seed)
-    write_outputs(metrics, curves, table, metrics_out, curves_out, runs_out)
+    if cfg.first_step_plannings:
+        policies = build_policies(cfg.methods, obj, mpc_cfg, sim_cfg, csdms, cfg.runs, cfg.alpha)
+        table_first = first_actions(policies, obj, cfg.first_step_plannings, cfg.seed, cfg.methods)
+        with atomic_path(first_actions_out) as tmp:
+            table_first.to_csv(tmp, index=False)
+    metrics["elapsed_s"] = round(time.perf_counter() - started, 1)
+    write_outputs(metrics, curves, table, episodes, metrics_out, curves_out, runs_out, shapes_dir)
     print_summary(metrics)

@@ -8,6 +8,7 @@ keys of ``A.json``, ``<curves-dir>/<object>.csv`` and ``<runs-dir>/<object>.parq
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -68,6 +69,7 @@ def command(
     metrics_dir: Path = typer.Option(Path("reports/metrics"), help="Folder for <object>.json."),
     curves_dir: Path = typer.Option(Path("reports/curves"), help="Folder for <object>.csv."),
     runs_dir: Path = typer.Option(Path("reports/runs"), help="Folder for <object>.parquet."),
+    shapes_dir: Path = typer.Option(Path("reports/shapes"), help="Folder for <object>/<method>.ply."),
 ) -> None:
     """Use the training object's CSDM unchanged on other objects, beside the other methods."""
     cfg = load_section(params, "generalize", GeneralizeConfig)
@@ -87,14 +89,16 @@ def command(
         "mbrl.seeds": mbrl_cfg.seeds,
     }
     for obj in objects:
+        started = time.perf_counter()
         metrics, curves, table, episodes = evaluate_object(
             obj, cfg.methods, mpc_cfg, sim_cfg, csdms, runs, cfg.steps, cfg.alpha, cfg.seed,
             cfg.reference_margin, "generalize",
         )  # fmt: skip
         log_runs("generalize", obj.name, episodes, config, cfg.seed)
+        metrics["elapsed_s"] = round(time.perf_counter() - started, 1)
         write_outputs(
-            metrics, curves, table,
+            metrics, curves, table, episodes,
             metrics_dir / f"{obj.name}.json", curves_dir / f"{obj.name}.csv",
-            runs_dir / f"{obj.name}.parquet",
+            runs_dir / f"{obj.name}.parquet", shapes_dir / obj.name,
         )  # fmt: skip
         print_summary(metrics)

@@ -9,6 +9,7 @@ version). ``--curve`` gets the learning curve as JSON for ``dvc metrics``/``dvc 
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -83,6 +84,7 @@ def command(
     curve: Path = typer.Option(Path("reports/mbrl/seed0-alpha3.0.json"), help="Learning curve JSON."),
 ) -> None:
     """Run the MBRL episodes of one initial data set and one alpha, logging to MLflow."""
+    started = time.perf_counter()
     collect_cfg = load_section(params, "collect", CollectConfig)
     cfg = load_section(params, "mbrl", MBRLConfig)
     mpc_cfg = load_section(params, "mpc", MPCConfig)
@@ -145,7 +147,8 @@ def command(
     write_json_atomic(
         curve,
         {"seed": seed, "alpha": alpha, "object": collect_cfg.object, "learning_curve": curve_rows,
-         "final_shape_error": curve_rows[-1]["shape_error"]},
+         "final_shape_error": curve_rows[-1]["shape_error"],
+         "elapsed_s": round(time.perf_counter() - started, 1)},
     )  # fmt: skip
     console.print(
         f"mbrl: registered {model_name} v{version} as @{registry_alias(seed, alpha)}; models in {out_dir}"
