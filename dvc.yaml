@@ -20,7 +20,7 @@ stages:
       seed: ${mbrl.seeds}
     cmd: >-
       grind collect --params params.yaml --clouds-dir data/clouds --seed ${item.seed}
-      --out data/collect/seed${item.seed}.parquet
+      --out data/collect/seed${item.seed}.parquet --timing reports/timings/collect-seed${item.seed}.json
     deps:
       - data/clouds
       - src/pipeline/stages/collect.py
@@ -32,6 +32,8 @@ stages:
       - sim
     outs:
       - data/collect/seed${item.seed}.parquet
+      - reports/timings/collect-seed${item.seed}.json:
+          cache: false
 
   mbrl:
     matrix:
@@ -42,6 +44,7 @@ stages:
       --data data/collect/seed${item.seed}.parquet --seed ${item.seed} --alpha ${item.alpha}
       --out-dir models/csdm/${collect.object}/seed${item.seed}-alpha${item.alpha}
       --curve reports/mbrl/seed${item.seed}-alpha${item.alpha}.json
+      --timing reports/timings/mbrl-seed${item.seed}-alpha${item.alpha}.json
     deps:
       - data/clouds
       - data/collect/seed${item.seed}.parquet
@@ -60,6 +63,8 @@ stages:
       - sim
     outs:
       - models/csdm/${collect.object}/seed${item.seed}-alpha${item.alpha}
+      - reports/timings/mbrl-seed${item.seed}-alpha${item.alpha}.json:
+          cache: false
     metrics:
       - reports/mbrl/seed${item.seed}-alpha${item.alpha}.json:
           cache: false
@@ -73,6 +78,7 @@ stages:
       --runs-out reports/runs/${evaluate.object}.parquet
       --shapes-dir reports/shapes/${evaluate.object}
       --first-actions-out reports/first_actions/${evaluate.object}.csv
+      --timing reports/timings/evaluate.json
     deps:
       - data/clouds
       - models/csdm/${collect.object}
@@ -91,6 +97,8 @@ stages:
       - reports/runs/${evaluate.object}.parquet
       - reports/shapes/${evaluate.object}
       - reports/first_actions/${evaluate.object}.csv
+      - reports/timings/evaluate.json:
+          cache: false
     metrics:
       - reports/metrics/${evaluate.object}.json:
           cache: false
@@ -105,7 +113,7 @@ stages:
         grind generalize --params params.yaml --object ${item} --clouds-dir data/clouds
         --models-dir models/csdm/${collect.object}
         --metrics-dir reports/metrics --curves-dir reports/curves --runs-dir reports/runs
-        --shapes-dir reports/shapes
+        --shapes-dir reports/shapes --timing reports/timings/generalize-${item}.json
       deps:
         - data/clouds
         - models/csdm/${collect.object}
@@ -124,12 +132,42 @@ stages:
       outs:
         - reports/runs/${item}.parquet
         - reports/shapes/${item}
+        - reports/timings/generalize-${item}.json:
+            cache: false
       metrics:
         - reports/metrics/${item}.json:
             cache: false
       plots:
         - reports/curves/${item}.csv:
             cache: false
+
+  report:
+    cmd: >-
+      grind report --params params.yaml --reports-dir reports --clouds-dir data/clouds
+      --out reports/report.html --markdown reports/report.md --figures-dir reports/figures
+    deps:
+      - reports/metrics
+      - reports/curves
+      - reports/runs
+      - reports/mbrl
+      - reports/shapes
+      - reports/first_actions
+      - reports/timings
+      - data/clouds
+      - src/pipeline/report
+      - src/pipeline/stages/report.py
+      - src/pipeline/viz
+    params:
+      - evaluate
+      - generalize
+      - mbrl
+    outs:
+      - reports/report.html:
+          cache: false
+      - reports/report.md:
+          cache: false
+      - reports/figures:
+          cache: false
 
 # How `dvc plots show` draws the curves: shape error against step, one line per method.
 plots:

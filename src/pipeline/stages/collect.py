@@ -14,7 +14,7 @@ from pipeline.algorithms.mbrl import collect_initial
 from pipeline.config import as_dict, check_range, load_section
 from pipeline.io.atomic import atomic_path
 from pipeline.sim.resistance import ResistanceModel
-from pipeline.stages.common import console, fail_cleanly, progress
+from pipeline.stages.common import TIMING_HELP, console, fail_cleanly, progress, records_time
 from pipeline.stages.shared import generators, load_prepared, make_simulator
 
 
@@ -54,11 +54,13 @@ def run(cfg: CollectConfig, sim_cfg: ResistanceModel, clouds_dir: Path, seed: in
 
 
 @fail_cleanly
+@records_time("collect")
 def command(
     params: Path = typer.Option(Path("params.yaml"), help="Params file."),
     clouds_dir: Path = typer.Option(Path("data/clouds"), help="Output folder of `grind prepare`."),
     seed: int = typer.Option(0, help="Seed of this initial data set."),
     out: Path = typer.Option(Path("data/collect/seed0.parquet"), help="Parquet file to write."),
+    timing: Path | None = typer.Option(None, help=TIMING_HELP),
 ) -> None:
     """Execute N_init random cutting surfaces on a fresh workpiece and save them."""
     cfg = load_section(params, "collect", CollectConfig)

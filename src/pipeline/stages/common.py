@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import sys
-from collections.abc import Callable
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any, TypeVar
 
 import typer
@@ -51,3 +54,35 @@ def progress() -> Progress:
         console=console,
         transient=False,
     )
+
+
+@contextlib.contextmanager
+def timed(stage: str, path: Path | None) -> Iterator[None]:
+    """Record how long the body took as ``{"stage": ..., "seconds": ...}`` in ``path``.
+
+    Written only when the body succeeds (a failed stage records nothing); ``path=None``
+    records nothing. The report gathers these files into its table of stage times.
+    """
+    from pipeline.io.atomic import write_json_atomic
+
+    started = time.perf_counter()
+    yield
+    if path is not None:
+        write_json_atomic(path, {"stage": stage, "seconds": round(time.perf_counter() - started, 2)})
+
+
+TIMING_HELP = "Write this stage's wall time here (JSON), for the report."
+
+
+def records_time(stage: str) -> Callable[[F], F]:
+    """Decorate a command whose ``timing`` option names where to record its wall time."""
+
+    def decorate(fn: F) -> F:
+        @functools.wraps(fn)
+        def wrapper(*args: Any, **kwargs: Any) -> Any:
+            with timed(stage, kwargs.get("timing")):
+                return fn(*args, **kwargs)
+
+        return wrapper  # type: ignore[return-value]
+
+    return decorate

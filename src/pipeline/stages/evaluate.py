@@ -31,7 +31,7 @@ from pipeline.models.csdm import CSDM
 from pipeline.models.deviation import TrueDeviation, ZeroDeviation
 from pipeline.planning.rollout import RolloutEvaluator
 from pipeline.sim.resistance import ResistanceModel
-from pipeline.stages.common import console, fail_cleanly, progress
+from pipeline.stages.common import TIMING_HELP, console, fail_cleanly, progress, records_time
 from pipeline.stages.mbrl import MBRLConfig
 from pipeline.stages.shared import (
     MPCConfig,
@@ -266,6 +266,7 @@ def print_summary(metrics: dict[str, Any]) -> None:
 
 
 @fail_cleanly
+@records_time("evaluate")
 def command(
     params: Path = typer.Option(Path("params.yaml"), help="Params file."),
     clouds_dir: Path = typer.Option(Path("data/clouds"), help="Output folder of `grind prepare`."),
@@ -279,6 +280,7 @@ def command(
     first_actions_out: Path = typer.Option(
         Path("reports/first_actions/A.csv"), help="First planes of repeated plannings from the initial shape."
     ),
+    timing: Path | None = typer.Option(None, help=TIMING_HELP),
 ) -> None:
     """Compare Random, Geometric, Proposed and Proposed-GT on the training object."""
     started = time.perf_counter()

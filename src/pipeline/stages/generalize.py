@@ -17,7 +17,7 @@ import typer
 from pipeline.algorithms.policies import METHODS
 from pipeline.config import as_dict, check_range, load_section
 from pipeline.sim.resistance import ResistanceModel
-from pipeline.stages.common import fail_cleanly
+from pipeline.stages.common import TIMING_HELP, fail_cleanly, records_time
 from pipeline.stages.evaluate import evaluate_object, load_trained, log_runs, print_summary, write_outputs
 from pipeline.stages.mbrl import MBRLConfig
 from pipeline.stages.shared import MPCConfig, load_prepared
@@ -57,6 +57,7 @@ class GeneralizeConfig:
 
 
 @fail_cleanly
+@records_time("generalize")
 def command(
     params: Path = typer.Option(Path("params.yaml"), help="Params file."),
     object_names: list[str] = typer.Option(
@@ -70,6 +71,7 @@ def command(
     curves_dir: Path = typer.Option(Path("reports/curves"), help="Folder for <object>.csv."),
     runs_dir: Path = typer.Option(Path("reports/runs"), help="Folder for <object>.parquet."),
     shapes_dir: Path = typer.Option(Path("reports/shapes"), help="Folder for <object>/<method>.ply."),
+    timing: Path | None = typer.Option(None, help=TIMING_HELP),
 ) -> None:
     """Use the training object's CSDM unchanged on other objects, beside the other methods."""
     cfg = load_section(params, "generalize", GeneralizeConfig)

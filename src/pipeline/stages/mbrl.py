@@ -24,7 +24,7 @@ from pipeline.errors import InputError
 from pipeline.io.atomic import atomic_dir, write_json_atomic
 from pipeline.sim.resistance import ResistanceModel
 from pipeline.stages.collect import CollectConfig
-from pipeline.stages.common import console, fail_cleanly, progress
+from pipeline.stages.common import TIMING_HELP, console, fail_cleanly, progress, records_time
 from pipeline.stages.shared import (
     CSDMConfig,
     MPCConfig,
@@ -74,6 +74,7 @@ def read_data(path: Path) -> pd.DataFrame:
 
 
 @fail_cleanly
+@records_time("mbrl")
 def command(
     params: Path = typer.Option(Path("params.yaml"), help="Params file."),
     clouds_dir: Path = typer.Option(Path("data/clouds"), help="Output folder of `grind prepare`."),
@@ -82,6 +83,7 @@ def command(
     alpha: float = typer.Option(3.0, help="Variance scale alpha."),
     out_dir: Path = typer.Option(Path("models/csdm/A/seed0-alpha3.0"), help="Folder for models and data."),
     curve: Path = typer.Option(Path("reports/mbrl/seed0-alpha3.0.json"), help="Learning curve JSON."),
+    timing: Path | None = typer.Option(None, help=TIMING_HELP),
 ) -> None:
     """Run the MBRL episodes of one initial data set and one alpha, logging to MLflow."""
     started = time.perf_counter()

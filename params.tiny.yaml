@@ -1,0 +1,15 @@
+# The tiny profile: the same stages on small budgets, end to end in a few minutes.
+# Used by the test suite; run it by hand with `cp params.tiny.yaml params.yaml && dvc repro`
+# in a scratch copy of the repository.
+objects:
+  A: {initial: data/objects/A_initial.stl, target: data/objects/A_target.stl, base_top_mm: 12.0}
+  B: {initial: data/objects/B_initial.stl, target: data/objects/B_target.stl, base_top_mm: 12.0}
+  C: {initial: data/objects/C_initial.stl, target: data/objects/C_target.stl, base_top_mm: 12.0}
+prepare: {n_points: 256, seed: 0, oversample: 8}
+sim: {}
+mpc: {n_samples: 48, horizon: 2}
+csdm: {inputs: [V_geom, roll], n_restarts: 0}
+collect: {object: A, n_init: 6, volume_range_mm: [0.0, 4.0]}
+mbrl: {seeds: [0, 1, 2], alphas: [3.0], n_episodes: 2, steps: 3}
+evaluate: {object: A, alpha: 3.0, steps: 3, runs: 6, seed: 1000, first_step_plannings: 3}
+generalize: {objects: [B, C], alpha: 3.0, steps: 3, runs_per_model: 2, seed: 2000}

@@ -1,0 +1,531 @@
+"""The report's tables: pure functions from loaded metrics to pandas DataFrames of text.
+
+Every table holds formatted strings (``1.234 ± 0.056``, ``0.012 *``, ``—`` for a missing
+value), so the HTML and the Markdown show the same thing. :func:`paper_comparison` states,
+for each ordering the paper reports, whether it holds in our run, our numbers beside the
+paper's. :func:`to_html` and :func:`to_markdown` turn any of them into markup.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import pandas as pd
+
+from pipeline.report import paper
+from pipeline.report.figures import order_methods
+
+HOLDS = "holds"
+FAILS = "does not hold"
+UNKNOWN = "not evaluable"
+DASH = "—"
+SIGNIFICANCE = 0.05
+"""Paired t-tests are starred below this p-value, as the paper's tables are."""
+
+Metrics = Mapping[str, Any]
+"""One ``reports/metrics/<obj>.json``: method name -> dict of numbers, plus ``reference_line``."""
+
+
+# --- formatting -----------------------------------------------------------------------------
+
+
+def _num(x: Any) -> float | None:
+    if x is None or isinstance(x, bool):
+        return None
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def fmt(x: Any, digits: int = 3) -> str:
+    """A number with ``digits`` significant digits; ``—`` when missing or not finite."""
+    v = _num(x)
+    if v is None:
+        return DASH
+    return f"{v:.{digits}g}" if abs(v) < 10**digits else f"{v:.0f}"
+
+
+def fmt_pm(mean: Any, std: Any, digits: int = 3) -> str:
+    """``mean ± std`` (``mean`` alone without a std; ``—`` without a mean)."""
+    if _num(mean) is None:
+        return DASH
+    return fmt(mean, digits) if _num(std) is None else f"{fmt(mean, digits)} ± {fmt(std, 2)}"
+
+
+def fmt_p(p: Any) -> str:
+    """A p-value, starred below :data:`SIGNIFICANCE`; ``—`` when there is none."""
+    v = _num(p)
+    if v is None:
+        return DASH
+    text = f"{v:.2g}" if v >= 1e-4 else f"{v:.1e}"
+    return f"{text} *" if v < SIGNIFICANCE else text
+
+
+def methods_of(metrics: Metrics) -> list[str]:
+    """The method names of one metrics file, in the report's order."""
+    return order_methods(k for k, v in metrics.items() if isinstance(v, dict))
+
+
+def _get(metrics: Metrics, method: str, key: str) -> float | None:
+    entry = metrics.get(method)
+    return _num(entry.get(key)) if isinstance(entry, dict) else None
+
+
+# --- the result tables ----------------------------------------------------------------------
+
+
+def learning_table(curves: pd.DataFrame) -> pd.DataFrame:
+    """First and final episode's shape error per alpha, mean ± std over seeds.
+
+    ``curves``: long table ``alpha, seed, episode, shape_error, protective_stops``.
+    """
+    rows = []
+    for alpha, sub in curves.groupby("alpha", sort=True):
+        first, last = sub["episode"].min(), sub["episode"].max()
+        a = sub[sub["episode"] == first]["shape_error"]
+        b = sub[sub["episode"] == last]["shape_error"]
+        stops = sub.groupby("seed")["protective_stops"].sum()
+        rows.append(
+            {
+                "alpha": f"{float(alpha):g}",  # type: ignore[arg-type]
+                "seeds": str(sub["seed"].nunique()),
+                "episodes": f"{int(first)}–{int(last)}",
+                "first episode [mm²]": fmt_pm(a.mean(), a.std(ddof=1)),
+                "final episode [mm²]": fmt_pm(b.mean(), b.std(ddof=1)),
+                "protective stops per seed": fmt_pm(stops.mean(), stops.std(ddof=1)),
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+def _run_counts(runs: pd.DataFrame | None, method: str, column: str) -> str:
+    if runs is None or column not in runs or "method" not in runs:
+        return DASH
+    sub = runs[runs["method"] == method]
+    if sub.empty:
+        return DASH
+    per_run = sub.groupby("run")[column].sum() if "run" in sub else sub[column]
+    return fmt_pm(per_run.mean(), per_run.std(ddof=1) if len(per_run) > 1 else None, 2)
+
+
+def final_error_table(metrics: Mapping[str, Metrics], runs: Mapping[str, pd.DataFrame]) -> pd.DataFrame:
+    """Final shape error per object and method, with the paper's plot readings beside it."""
+    rows = []
+    for obj, m in metrics.items():
+        readout = paper.SIM_TASK.get(obj)
+        for method in methods_of(m):
+            reading = None if readout is None else readout.final.get(method)
+            note = None if readout is None else readout.notes.get(method)
+            rows.append(
+                {
+                    "object": obj,
+                    "method": method,
+                    "runs": fmt(_get(m, method, "runs")),
+                    "final shape error [mm²]": fmt_pm(
+                        _get(m, method, "final_shape_error_mean"), _get(m, method, "final_shape_error_std")
+                    ),
+                    "p vs Proposed (paired)": fmt_p(_get(m, method, "p_value_vs_proposed")),
+                    "protective stops per run": _run_counts(runs.get(obj), method, "protective_stop"),
+                    "over-cuts per run": _run_counts(runs.get(obj), method, "overcut"),
+                    "training steps": fmt(_get(m, method, "data_steps")),
+                    "paper (sim, plot)": reading.text() if reading else (note or DASH),
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+def lines_table(metrics: Mapping[str, Metrics]) -> pd.DataFrame:
+    """Start and reference line per object, ours beside the paper's."""
+    rows = []
+    for obj, m in metrics.items():
+        readout = paper.SIM_TASK.get(obj)
+        start, ref = _num(m.get("initial_shape_error")), _num(m.get("reference_line"))
+        rows.append(
+            {
+                "object": obj,
+                "start [mm²]": fmt(start),
+                "reference line [mm²]": fmt(ref),
+                "reference / start": fmt(None if start is None or ref is None or start == 0 else ref / start),
+                "paper start": readout.start.text() if readout else DASH,
+                "paper reference": readout.reference.text() if readout else DASH,
+                "paper reference / start": fmt(readout.reference.mid / readout.start.mid)
+                if readout
+                else DASH,
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+def steps_table(metrics: Mapping[str, Metrics]) -> pd.DataFrame:
+    """Steps to the reference line per object and method, paired t-test against Proposed."""
+    rows = []
+    for obj, m in metrics.items():
+        real = paper.REAL_STEPS_TO_REFERENCE.get(obj, {})
+        readout = paper.SIM_TASK.get(obj)
+        for method in methods_of(m):
+            reading = real.get(method)
+            paper_text = f"{reading.text()} (real robot)" if reading else DASH
+            if method == "Proposed-GT" and readout is not None and readout.gt_steps_to_reference is not None:
+                paper_text = f"{readout.gt_steps_to_reference.text()} (sim, plot)"
+            reached = _get(m, method, "reached_reference")
+            runs = _get(m, method, "runs")
+            rows.append(
+                {
+                    "object": obj,
+                    "method": method,
+                    "steps to reference": fmt_pm(
+                        _get(m, method, "steps_to_reference_mean"), _get(m, method, "steps_to_reference_std")
+                    ),
+                    "runs reaching it": DASH if reached is None else f"{reached:.0f} / {fmt(runs)}",
+                    "p vs Proposed (paired)": fmt_p(_get(m, method, "p_value_steps_vs_proposed")),
+                    "paper": paper_text,
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+def t1_table(metrics: Mapping[str, Metrics]) -> pd.DataFrame:
+    """The t = 1 table: prediction error rate and deviation per object and method, paired t-tests.
+
+    The paper's Table I (simulation, Object A) stands beside the rows of object A; its
+    DirectReg rows, which we do not run, are listed with ours empty.
+    """
+    rows = []
+    for obj, m in metrics.items():
+        names = methods_of(m)
+        if obj == "A":
+            names = order_methods([*names, *paper.SIM_T1_RATE_PCT])
+        for method in names:
+            rate = paper.SIM_T1_RATE_PCT.get(method) if obj == "A" else None
+            dev = paper.SIM_T1_DEVIATION_MM.get(method) if obj == "A" else None
+            ran = isinstance(m.get(method), dict)
+            rows.append(
+                {
+                    "object": obj,
+                    "method": method if ran else f"{method} (not run)",
+                    "runs": fmt(_get(m, method, "runs")),
+                    "prediction error rate [%]": fmt_pm(
+                        _get(m, method, "t1_prediction_error_rate_pct_mean"),
+                        _get(m, method, "t1_prediction_error_rate_pct_std"),
+                    ),
+                    "p (rate)": fmt_p(_get(m, method, "p_value_t1_rate_vs_proposed")),
+                    "deviation |dz| [mm]": fmt_pm(
+                        _get(m, method, "t1_deviation_mm_mean"), _get(m, method, "t1_deviation_mm_std")
+                    ),
+                    "p (deviation)": fmt_p(_get(m, method, "p_value_t1_deviation_vs_proposed")),
+                    "paper rate [%]": rate.text() if rate else DASH,
+                    "paper deviation [mm]": dev.text() if dev else DASH,
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+def first_actions_table(actions: Mapping[str, pd.DataFrame]) -> pd.DataFrame:
+    """Mean ± std of the first chosen plane per object and method."""
+    rows = []
+    for obj, frame in actions.items():
+        for method in order_methods(frame["method"].unique()):
+            sub = frame[frame["method"] == method]
+            rows.append(
+                {
+                    "object": obj,
+                    "method": method,
+                    "plannings": str(len(sub)),
+                    "z [mm]": fmt_pm(sub["z"].mean(), sub["z"].std(ddof=1), 4),
+                    "roll [deg]": fmt_pm(sub["roll"].mean(), sub["roll"].std(ddof=1)),
+                    "pitch [deg]": fmt_pm(sub["pitch"].mean(), sub["pitch"].std(ddof=1)),
+                    "|roll| [deg]": fmt(sub["roll"].abs().mean()),
+                    "|pitch| [deg]": fmt(sub["pitch"].abs().mean()),
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+# --- the paper comparison -------------------------------------------------------------------
+
+
+def _verdict(ok: bool | None) -> str:
+    return UNKNOWN if ok is None else (HOLDS if ok else FAILS)
+
+
+def _less(a: float | None, b: float | None, strict: bool = True) -> bool | None:
+    if a is None or b is None:
+        return None
+    return a < b if strict else a <= b
+
+
+def _claim(section: str, claim: str, paper_text: str, ours: str, ok: bool | None) -> dict[str, str]:
+    return {"section": section, "claim": claim, "paper": paper_text, "ours": ours, "verdict": _verdict(ok)}
+
+
+def _pair_text(a: float | None, b: float | None, op: str, unit: str = "", p: Any = None) -> str:
+    text = f"{fmt(a)} {op} {fmt(b)}{unit}"
+    return text if _num(p) is None else f"{text} (p = {fmt_p(p)})"
+
+
+def _paper_order(readout: paper.TaskReadout | None, a: str, b: str, op: str) -> str:
+    """``≈0.91 ≤ ≈0.97`` when the plot gives both values, else what it shows of each."""
+    if readout is None:
+        return "not in the paper"
+    if a in readout.final and b in readout.final:
+        return f"{readout.final[a].text()} {op} {readout.final[b].text()}"
+    parts = []
+    for m in (a, b):
+        if m in readout.final:
+            parts.append(f"{m} {readout.final[m].text()}")
+        else:
+            parts.append(f"{m} {readout.notes.get(m, 'not read off the plot')}")
+    return "; ".join(parts)
+
+
+def _task_claims(obj: str, m: Metrics) -> list[dict[str, str]]:
+    section = f"task performance {obj}"
+    readout = paper.SIM_TASK.get(obj)
+    final = {k: _get(m, k, "final_shape_error_mean") for k in methods_of(m)}
+    gt, prop = final.get("Proposed-GT"), final.get("Proposed")
+    out = [
+        _claim(
+            section,
+            "final error: Proposed-GT ≤ Proposed",
+            _paper_order(readout, "Proposed-GT", "Proposed", "≤"),
+            _pair_text(gt, prop, "≤"),
+            _less(gt, prop, strict=False),
+        )
+    ]
+    for other in ("Geometric", "Random"):
+        out.append(
+            _claim(
+                section,
+                f"final error: Proposed < {other}",
+                _paper_order(readout, "Proposed", other, "<"),
+                _pair_text(prop, final.get(other), "<", p=_get(m, other, "p_value_vs_proposed")),
+                _less(prop, final.get(other)),
+            )
+        )
+    limit = paper.PROPOSED_NEAR_GT_FRACTION
+    ours_gap = None if gt is None or prop is None or gt == 0 else (prop - gt) / gt
+    paper_gap = None
+    if readout is not None and {"Proposed", "Proposed-GT"} <= set(readout.final):
+        g, p_ = readout.final["Proposed-GT"].mid, readout.final["Proposed"].mid
+        paper_gap = (p_ - g) / g
+    out.append(
+        _claim(
+            section,
+            f"Proposed's final error within {limit:.0%} of Proposed-GT's",
+            DASH if paper_gap is None else f"{paper_gap:+.1%}",
+            DASH if ours_gap is None else f"{ours_gap:+.1%}",
+            None if ours_gap is None else ours_gap <= limit,
+        )
+    )
+    ref = _num(m.get("reference_line"))
+    out.append(
+        _claim(
+            section,
+            "Proposed ends at or below the reference line",
+            DASH
+            if readout is None or "Proposed" not in readout.final
+            else f"{readout.final['Proposed'].text()} ≤ {readout.reference.text()}",
+            _pair_text(prop, ref, "≤"),
+            _less(prop, ref, strict=False),
+        )
+    )
+    steps = {k: _get(m, k, "steps_to_reference_mean") for k in ("Geometric", "Proposed")}
+    real = paper.REAL_STEPS_TO_REFERENCE.get(obj)
+    out.append(
+        _claim(
+            f"steps to reference {obj}",
+            "steps to the reference line: Proposed < Geometric",
+            "not in the paper"
+            if real is None
+            else f"{real['Proposed'].text()} < {real['Geometric'].text()} (real robot, p < 0.05)",
+            _pair_text(
+                steps["Proposed"],
+                steps["Geometric"],
+                "<",
+                p=_get(m, "Geometric", "p_value_steps_vs_proposed"),
+            ),
+            _less(steps["Proposed"], steps["Geometric"]),
+        )
+    )
+    return out
+
+
+def _t1_claims(obj: str, m: Metrics) -> list[dict[str, str]]:
+    out = []
+    specs = (
+        ("prediction error rate", "t1_prediction_error_rate_pct", "p_value_t1_rate_vs_proposed", " %",
+         paper.SIM_T1_RATE_PCT),
+        ("cutting-surface deviation", "t1_deviation_mm", "p_value_t1_deviation_vs_proposed", " mm",
+         paper.SIM_T1_DEVIATION_MM),
+    )  # fmt: skip
+    for label, key, p_key, unit, readings in specs:
+        a, b = _get(m, "Proposed", f"{key}_mean"), _get(m, "Geometric", f"{key}_mean")
+        ratio = "" if a is None or b is None or a <= 0 else f"; Geometric / Proposed = {b / a:.3g}×"
+        pa, pb = readings["Proposed"], readings["Geometric"]
+        out.append(
+            _claim(
+                f"t = 1 ({obj})",
+                f"{label} at t = 1: Proposed < Geometric",
+                f"{pa.text()} < {pb.text()}{unit} "
+                f"(p < 0.05; Geometric / Proposed = {pb.value / pa.value:.3g}×)",
+                _pair_text(a, b, "<", unit, _get(m, "Geometric", p_key)) + ratio,
+                _less(a, b),
+            )
+        )
+    return out
+
+
+def _learning_claims(curves: pd.DataFrame, alpha: float) -> list[dict[str, str]]:
+    sub = curves[curves["alpha"] == alpha]
+    if sub.empty:
+        return [_claim("learning curves", f"{paper.LEARNING_CLAIM}", paper.LEARNING_SOURCE, DASH, None)]
+    first, last = sub["episode"].min(), sub["episode"].max()
+    a = float(sub[sub["episode"] == first]["shape_error"].mean())
+    b = float(sub[sub["episode"] == last]["shape_error"].mean())
+    return [
+        _claim(
+            "learning curves",
+            f"final-episode error < first-episode error (α = {alpha:g}, mean over seeds)",
+            "falls over the episodes (Fig. 6)",
+            f"{fmt(b)} < {fmt(a)} (episode {int(last)} vs {int(first)})",
+            _less(b, a) if last > first else None,
+        )
+    ]
+
+
+def _first_action_claims(obj: str, actions: pd.DataFrame) -> list[dict[str, str]]:
+    g = actions[actions["method"] == "Geometric"]
+    p = actions[actions["method"] == "Proposed"]
+    if g.empty or p.empty:
+        return []
+    section = f"first step ({obj})"
+    src = "real robot, Fig. 14"
+    zg, zp = float(g["z"].mean()), float(p["z"].mean())
+    out = [
+        _claim(
+            section,
+            "Proposed's first planes cut shallower than Geometric's (mean z higher: less depth)",
+            f"Proposed: smaller depth ({src})",
+            f"{fmt(zp, 4)} > {fmt(zg, 4)} mm",
+            zp > zg,
+        )
+    ]
+    for col in ("roll", "pitch"):
+        a, b = float(p[col].abs().mean()), float(g[col].abs().mean())
+        out.append(
+            _claim(
+                section,
+                f"Proposed's first planes tilt more than Geometric's (mean |{col}|)",
+                f"Proposed: larger {col} ({src})",
+                f"{fmt(a)} > {fmt(b)} deg",
+                a > b,
+            )
+        )
+    return out
+
+
+def paper_comparison(
+    metrics: Mapping[str, Metrics],
+    training_object: str,
+    learning: pd.DataFrame | None = None,
+    alpha: float = 3.0,
+    first_actions: Mapping[str, pd.DataFrame] | None = None,
+) -> pd.DataFrame:
+    """Each ordering the paper reports, our numbers beside the paper's, and whether it holds.
+
+    Columns ``section, claim, paper, ours, verdict``; ``verdict`` is ``holds``, ``does not
+    hold`` or ``not evaluable`` (a method or a value missing from our run).
+    """
+    rows: list[dict[str, str]] = []
+    if learning is not None and not learning.empty:
+        rows += _learning_claims(learning, alpha)
+    for obj, m in metrics.items():
+        rows += _task_claims(obj, m)
+    if training_object in metrics:
+        rows += _t1_claims(training_object, metrics[training_object])
+    for obj, frame in (first_actions or {}).items():
+        if obj == training_object:
+            rows += _first_action_claims(obj, frame)
+    return pd.DataFrame(rows, columns=["section", "claim", "paper", "ours", "verdict"])
+
+
+# --- settings, versions, timings ------------------------------------------------------------
+
+
+def _flatten(prefix: str, value: Any, out: list[tuple[str, str]]) -> None:
+    if isinstance(value, dict) and value:
+        for k, v in value.items():
+            _flatten(f"{prefix}.{k}" if prefix else str(k), v, out)
+    elif isinstance(value, (list, tuple)):
+        out.append((prefix, "[" + ", ".join(str(v) for v in value) + "]"))
+    else:
+        out.append((prefix, "{}" if isinstance(value, dict) else str(value)))
+
+
+def settings_table(params: Mapping[str, Any]) -> pd.DataFrame:
+    """Every params.yaml key (dotted) with its value."""
+    rows: list[tuple[str, str]] = []
+    _flatten("", dict(params), rows)
+    return pd.DataFrame(rows, columns=["setting", "value"])
+
+
+def key_value_table(items: Mapping[str, Any], key: str, value: str) -> pd.DataFrame:
+    """A two-column table from a mapping."""
+    return pd.DataFrame([(k, str(v)) for k, v in items.items()], columns=[key, value])
+
+
+def timings_table(timings: Mapping[str, float] | None, stages: Sequence[str]) -> pd.DataFrame:
+    """Seconds per stage: the stages of ``dvc.lock`` (or the pipeline's), then any others timed.
+
+    ``timings`` is ``reports/timings.json`` (``None`` when it was not written): a stage
+    without an entry says ``not recorded``.
+    """
+    timings = timings or {}
+    names = list(dict.fromkeys([*stages, *timings]))
+    rows = [(n, "not recorded" if n not in timings else f"{float(timings[n]):.1f}") for n in names]
+    if timings:
+        rows.append(("total (recorded)", f"{sum(float(v) for v in timings.values()):.1f}"))
+    return pd.DataFrame(rows, columns=["stage", "seconds"])
+
+
+# --- markup ---------------------------------------------------------------------------------
+
+
+def to_html(frame: pd.DataFrame, table_id: str) -> str:
+    """A plain HTML table (escaped text, no index) with an id; verdict cells get a class."""
+    head = "".join(f"<th>{html.escape(str(c))}</th>" for c in frame.columns)
+    body = []
+    for row in frame.itertuples(index=False):
+        cells = []
+        for c, v in zip(frame.columns, row, strict=True):
+            text = str(v)
+            cls = ""
+            if c == "verdict":
+                cls = {HOLDS: "holds", FAILS: "fails", UNKNOWN: "unknown"}.get(text, "")
+            cells.append(
+                f'<td class="{cls}">{html.escape(text)}</td>' if cls else f"<td>{html.escape(text)}</td>"
+            )
+        body.append("<tr>" + "".join(cells) + "</tr>")
+    return (
+        f'<table id="{html.escape(table_id)}"><thead><tr>{head}</tr></thead>'
+        f"<tbody>{''.join(body)}</tbody></table>"
+    )
+
+
+def _md_cell(v: Any) -> str:
+    return str(v).replace("|", "\\|").replace("\n", " ")
+
+
+def to_markdown(frame: pd.DataFrame) -> str:
+    """A GitHub-flavoured pipe table."""
+    lines = [
+        "| " + " | ".join(_md_cell(c) for c in frame.columns) + " |",
+        "|" + "|".join(" --- " for _ in frame.columns) + "|",
+    ]
+    lines += ["| " + " | ".join(_md_cell(v) for v in row) + " |" for row in frame.itertuples(index=False)]
+    return "\n".join(lines)

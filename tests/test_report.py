@@ -1,0 +1,373 @@
+"""Stage ``report``: the page built from a tiny synthetic run holds every figure and table,
+the paper's orderings are judged right, and bad input fails in one line, leaving the old report."""
+
+from __future__ import annotations
+
+import io
+import json
+import shutil
+import re
+from html.parser import HTMLParser
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+from matplotlib.figure import Figure
+from typer.testing import CliRunner
+
+from pipeline.algorithms.episode import STEP_COLUMNS
+from pipeline.cli import app
+from pipeline.io.clouds import write_cloud
+from pipeline.report import tables
+from pipeline.report.build import SECTIONS
+from pipeline.stages import report as report_stage
+
+METHODS = ("Random", "Geometric", "Proposed", "Proposed-GT")
+OBJECTS = ("A", "B", "C")
+SEEDS = (0, 1, 2)
+ALPHAS = (0.3, 3.0)
+T = 5
+RUNS = 6
+FINAL = {"Random": 1.35, "Geometric": 1.3, "Proposed": 0.95, "Proposed-GT": 0.9}
+STEPS = {"Random": 6.0, "Geometric": 6.0, "Proposed": 4.0, "Proposed-GT": 3.0}
+
+
+# --- a tiny synthetic run -------------------------------------------------------------------
+
+
+def _method_metrics(method: str) -> dict[str, Any]:
+    base = method == "Proposed"
+    t1_rate = None if method == "Random" else {"Geometric": 15.0, "Proposed": 0.5}.get(method, 0.2)
+    return {
+        "final_shape_error_mean": FINAL[method],
+        "final_shape_error_std": 0.03,
+        "steps_to_reference_mean": STEPS[method],
+        "steps_to_reference_std": 0.5,
+        "reached_reference": 0 if STEPS[method] > T else RUNS,
+        "p_value_vs_proposed": None if base else 0.001,
+        "p_value_steps_vs_proposed": None if base else 0.02,
+        "t1_prediction_error_rate_pct_mean": t1_rate,
+        "t1_prediction_error_rate_pct_std": None if t1_rate is None else 1.0,
+        "p_value_t1_rate_vs_proposed": None if base or t1_rate is None else 0.003,
+        "t1_deviation_mm_mean": {"Geometric": 4.0, "Proposed": 1.5}.get(method, 1.0),
+        "t1_deviation_mm_std": 0.4,
+        "p_value_t1_deviation_vs_proposed": None if base else 0.01,
+        "data_steps": 495 if base else 0,
+        "runs": RUNS,
+    }
+
+
+def _metrics(obj: str) -> dict[str, Any]:
+    out: dict[str, Any] = {m: _method_metrics(m) for m in METHODS}
+    out["reference_line"] = 1.15 * FINAL["Proposed-GT"]
+    out["object"] = obj
+    out["initial_shape_error"] = 1.5
+    return out
+
+
+def _curves() -> pd.DataFrame:
+    frame = pd.DataFrame({"step": np.arange(T + 1)})
+    for m in METHODS:
+        frame[m] = np.linspace(1.5, FINAL[m], T + 1)
+    for m in METHODS:
+        frame[f"{m}_std"] = 0.02
+    frame["reference_line"] = 1.15 * FINAL["Proposed-GT"]
+    return frame
+
+
+def _runs() -> pd.DataFrame:
+    rows = []
+    for m in METHODS:
+        for r in range(RUNS):
+            for t in range(1, T + 1):
+                row: dict[str, Any] = dict.fromkeys(STEP_COLUMNS, 0.0)
+                row.update(t=t, protective_stop=(m == "Geometric" and t == 1), overcut=False, n_invalid=0)
+                row["shape_error"] = 1.5 - 0.1 * t
+                rows.append({"method": m, "run": r, **row})
+    return pd.DataFrame(rows)
+
+
+def _tiny_png(path: Path) -> None:
+    fig = Figure(figsize=(0.5, 0.5))
+    fig.subplots().plot([0, 1], [0, 1])
+    fig.savefig(path, format="png", dpi=20)
+
+
+def _stub_render(cloud: Any, target: Any, base_top_mm: Any, title: str, out_path: Any) -> str:
+    """Stand-in for pipeline.viz.render.render_views: a small PNG, no 3D rendering."""
+    assert np.asarray(cloud).shape[1] == 3 and isinstance(title, str)
+    _tiny_png(Path(out_path))
+    return "stub"
+
+
+@pytest.fixture()
+def run_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """A tiny run's outputs in ``tmp_path``, and the stub renderer patched in."""
+    monkeypatch.setattr(report_stage, "render_views", _stub_render)
+    rng = np.random.default_rng(0)
+    params = {
+        "evaluate": {"object": "A", "alpha": 3.0, "steps": T, "runs": RUNS, "methods": list(METHODS)},
+        "generalize": {"objects": ["B", "C"], "alpha": 3.0, "steps": T, "methods": list(METHODS)},
+        "mbrl": {"seeds": list(SEEDS), "alphas": list(ALPHAS), "n_episodes": 3, "steps": T},
+        "mpc": {"n_samples": 8, "horizon": 2},
+    }
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params), encoding="utf-8")
+    rep = tmp_path / "reports"
+    for sub in ("metrics", "curves", "runs", "mbrl", "first_actions"):
+        (rep / sub).mkdir(parents=True)
+    for obj in OBJECTS:
+        (rep / "metrics" / f"{obj}.json").write_text(json.dumps(_metrics(obj)), encoding="utf-8")
+        _curves().to_csv(rep / "curves" / f"{obj}.csv", index=False)
+        _runs().to_parquet(rep / "runs" / f"{obj}.parquet", index=False)
+        for m in METHODS:
+            write_cloud(rep / "shapes" / obj / f"{m}.ply", rng.uniform(0, 30, (40, 3)))
+        clouds = tmp_path / "data" / "clouds" / obj
+        write_cloud(clouds / "target.ply", rng.uniform(0, 30, (40, 3)))
+        (clouds / "meta.json").write_text(json.dumps({"base_top_mm": 12.0}), encoding="utf-8")
+    for seed in SEEDS:
+        for alpha in ALPHAS:
+            curve = [
+                {"episode": e, "shape_error": 1.4 - 0.1 * e + 0.01 * seed, "protective_stops": 3 - e}
+                for e in (1, 2, 3)
+            ]
+            doc = {"seed": seed, "alpha": alpha, "object": "A", "learning_curve": curve,
+                   "final_shape_error": curve[-1]["shape_error"]}  # fmt: skip
+            (rep / "mbrl" / f"seed{seed}-alpha{alpha}.json").write_text(json.dumps(doc), encoding="utf-8")
+    first = pd.DataFrame(
+        {
+            "method": ["Geometric"] * 60 + ["Proposed"] * 60,
+            "roll": np.r_[rng.normal(0, 3, 60), rng.normal(10, 3, 60)],
+            "pitch": np.r_[rng.normal(0, 3, 60), rng.normal(-12, 3, 60)],
+            "z": np.r_[rng.normal(24, 0.3, 60), rng.normal(25, 0.3, 60)],
+        }
+    )
+    first.to_csv(rep / "first_actions" / "A.csv", index=False)
+    (rep / "timings").mkdir()
+    for stage, seconds in (("prepare", 1.5), ("evaluate", 42.0)):
+        (rep / "timings" / f"{stage}.json").write_text(
+            json.dumps({"stage": stage, "seconds": seconds}), encoding="utf-8"
+        )
+    return tmp_path
+
+
+def _invoke(root: Path) -> Any:
+    args = [
+        "report", "--params", str(root / "params.yaml"), "--reports-dir", str(root / "reports"),
+        "--clouds-dir", str(root / "data" / "clouds"), "--lock", str(root / "dvc.lock"),
+        "--out", str(root / "reports" / "report.html"), "--markdown", str(root / "reports" / "report.md"),
+        "--figures-dir", str(root / "reports" / "figures"),
+    ]  # fmt: skip
+    return CliRunner().invoke(app, args)
+
+
+class _Page(HTMLParser):
+    """Images, tables, sections and external references of a page."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.images: list[str] = []
+        self.tables: list[str] = []
+        self.sections: list[str] = []
+        self.external: list[str] = []
+
+    def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
+        a = dict(attrs)
+        if tag == "img":
+            self.images.append(a.get("src") or "")
+        elif tag == "table":
+            self.tables.append(a.get("id") or "")
+        elif tag == "section":
+            self.sections.append(a.get("id") or "")
+        if tag in ("link", "script") or (tag == "img" and not (a.get("src") or "").startswith("data:")):
+            self.external.append(tag)
+
+
+def _parse(path: Path) -> _Page:
+    page = _Page()
+    page.feed(path.read_text(encoding="utf-8"))
+    return page
+
+
+# --- the page -------------------------------------------------------------------------------
+
+
+def test_report_holds_every_figure_and_table(run_dir: Path) -> None:
+    result = _invoke(run_dir)
+    assert result.exit_code == 0, result.output
+    page = _parse(run_dir / "reports" / "report.html")
+    pngs = [s for s in page.images if s.startswith("data:image/png;base64,")]
+    # 1 learning-curve figure, 3 task-performance figures, 1 first-action figure, 3 x 4 renders.
+    assert len(pngs) == len(page.images) == 1 + 3 + 1 + 3 * len(METHODS)
+    assert page.external == []
+    for needed in ("learning", "final-shape-error", "steps-to-reference", "t1", "first-actions",
+                   "paper-comparison", "settings", "run", "versions", "timings", "inputs"):  # fmt: skip
+        assert needed in page.tables, needed
+    assert page.sections == [sid for sid, _ in SECTIONS]
+
+    text = (run_dir / "reports" / "report.html").read_text(encoding="utf-8")
+    assert "16.6 ± 2.7" in text and "0.16 ± 0.3" in text  # Table I beside ours
+    assert "27.3 ± 1.9" in text  # Table II beside ours
+    assert tables.HOLDS in text
+    assert "42.0" in text and "not recorded" in text  # timed and untimed stages
+    assert "scipy" in text and "git commit" in text
+
+    md = (run_dir / "reports" / "report.md").read_text(encoding="utf-8")
+    for _, title in SECTIONS:
+        assert f"## {title}" in md
+    links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
+    assert len(links) == len(pngs)
+    for link in links:
+        assert (run_dir / "reports" / link).is_file(), link
+    assert len(list((run_dir / "reports" / "figures").glob("*.png"))) == len(pngs)
+    assert md.count("| --- |") >= 11
+
+
+def test_report_notes_missing_optional_inputs(run_dir: Path) -> None:
+    rep = run_dir / "reports"
+    for name in ("metrics/C.json", "curves/C.csv", "runs/C.parquet", "first_actions/A.csv"):
+        (rep / name).unlink()
+    shutil.rmtree(rep / "timings")
+    for m in METHODS:
+        (rep / "shapes" / "B" / f"{m}.ply").unlink()
+    result = _invoke(run_dir)
+    assert result.exit_code == 0, result.output
+    page = _parse(rep / "report.html")
+    assert len(page.images) == 1 + 2 + 0 + 2 * len(METHODS)  # no C curves, no first actions, no B renders
+    text = (rep / "report.html").read_text(encoding="utf-8")
+    assert "metrics/C.json not found" in text
+    assert "first_actions/A.csv not found" in text
+    assert "timings not found" in text
+    assert "no final shape for Random, Geometric, Proposed, Proposed-GT" in text
+    assert "first-actions" not in page.tables
+
+
+# --- bad input ------------------------------------------------------------------------------
+
+
+def _assert_clean_failure(result: Any, name: str) -> None:
+    assert result.exit_code == 2, result.output
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, result.stderr
+    assert lines[0].startswith("error:") and name in lines[0]
+    assert "Traceback" not in result.output
+
+
+def _corrupt(path: Path, how: str) -> None:
+    if how == "delete":
+        path.unlink()
+    elif how == "garbage":
+        path.write_bytes(b"\x00\x01 this is not the file you are looking for {")
+    elif how == "columns":
+        pd.DataFrame({"x": [1, 2]}).to_csv(path, index=False)
+
+
+def test_missing_metrics_fails_in_one_line_and_keeps_the_report(run_dir: Path) -> None:
+    assert _invoke(run_dir).exit_code == 0
+    rep = run_dir / "reports"
+    before = {p: p.read_bytes() for p in [rep / "report.html", rep / "report.md", *rep.glob("figures/*")]}
+    (rep / "metrics" / "A.json").unlink()
+    _assert_clean_failure(_invoke(run_dir), "metrics/A.json")
+    assert {p: p.read_bytes() for p in before} == before
+
+
+@pytest.mark.parametrize(
+    ("name", "how"),
+    [
+        ("metrics/A.json", "garbage"),
+        ("runs/A.parquet", "garbage"),
+        ("curves/A.csv", "columns"),
+        ("mbrl/seed1-alpha0.3.json", "delete"),
+        ("metrics/B.json", "garbage"),  # optional, but present and corrupt
+        ("first_actions/A.csv", "columns"),
+        ("shapes/B/Random.ply", "garbage"),
+    ],
+)
+def test_bad_input_fails_in_one_line_and_keeps_earlier_outputs(run_dir: Path, name: str, how: str) -> None:
+    rep = run_dir / "reports"
+    earlier = {rep / "report.html": b"<html>earlier</html>", rep / "report.md": b"# earlier\n"}
+    for path, data in earlier.items():
+        path.write_bytes(data)
+    _corrupt(rep / name, how)
+    _assert_clean_failure(_invoke(run_dir), name)
+    assert {p: p.read_bytes() for p in earlier} == earlier
+    assert not (rep / "figures").exists()
+
+
+def test_missing_params_fails_in_one_line(run_dir: Path) -> None:
+    (run_dir / "params.yaml").unlink()
+    _assert_clean_failure(_invoke(run_dir), "params.yaml")
+    assert not (run_dir / "reports" / "report.html").exists()
+
+
+# --- the pure parts -------------------------------------------------------------------------
+
+
+def test_paper_comparison_says_which_orderings_hold() -> None:
+    good = _metrics("A")
+    bad = _metrics("B")
+    bad["Proposed"]["final_shape_error_mean"] = 1.4  # worse than Geometric and Random
+    bad["Proposed"]["steps_to_reference_mean"] = 7.0
+    del bad["Random"]
+    frame = tables.paper_comparison({"A": good, "B": bad}, "A")
+    verdict = {(r.section, r.claim): r.verdict for r in frame.itertuples()}
+    assert verdict[("task performance A", "final error: Proposed < Geometric")] == tables.HOLDS
+    assert (
+        verdict[("task performance A", "Proposed's final error within 10% of Proposed-GT's")] == tables.HOLDS
+    )
+    assert verdict[("t = 1 (A)", "prediction error rate at t = 1: Proposed < Geometric")] == tables.HOLDS
+    assert verdict[("task performance B", "final error: Proposed < Geometric")] == tables.FAILS
+    assert verdict[("task performance B", "final error: Proposed < Random")] == tables.UNKNOWN
+    assert (
+        verdict[("steps to reference B", "steps to the reference line: Proposed < Geometric")] == tables.FAILS
+    )
+    paper_cells = frame.loc[frame["claim"] == "final error: Proposed-GT ≤ Proposed", "paper"].tolist()
+    assert paper_cells == ["≈0.91 ≤ ≈0.97", "≈1.6 ≤ ≈1.69"]
+    assert "Geometric stays near the start" in " ".join(frame["paper"])
+
+
+def test_tables_format_missing_values_and_markdown() -> None:
+    assert tables.fmt(None) == tables.DASH and tables.fmt(float("nan")) == tables.DASH
+    assert tables.fmt_pm(1.23456, 0.0456) == "1.23 ± 0.046"
+    assert tables.fmt_p(0.01) == "0.01 *" and tables.fmt_p(0.2) == "0.2"
+    md = tables.to_markdown(pd.DataFrame({"a|b": ["x|y"], "c": [1]}))
+    assert md.splitlines()[0] == "| a\\|b | c |"
+    html = tables.to_html(pd.DataFrame({"verdict": [tables.FAILS], "v": ["<b>"]}), "t")
+    assert 'class="fails"' in html and "&lt;b&gt;" in html
+
+
+def test_environment_outside_a_repository(tmp_path: Path) -> None:
+    env = report_stage.environment(tmp_path)
+    assert env.commit == "unknown" and env.dirty is None
+    assert set(report_stage.VERSION_PACKAGES) == set(env.versions)
+    assert env.versions["pandas"] == pd.__version__
+
+
+def test_figures_are_png(run_dir: Path) -> None:
+    from pipeline.report import figures
+
+    fig = figures.task_performance_figure(_curves(), "A")
+    png = figures.to_png(fig)
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    assert io.BytesIO(png).getbuffer().nbytes > 1000
+    assert figures.method_color("Proposed") == figures.METHOD_COLORS["Proposed"]
+    assert figures.method_color("Someone-Else") == figures.method_color("Someone-Else")
+
+
+def test_report_with_the_real_renderer(run_dir: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """pipeline.viz.render.render_views as the stage calls it (matplotlib backend, one shape)."""
+    from pipeline.viz import render
+
+    monkeypatch.setattr(report_stage, "render_views", render.render_views)
+    monkeypatch.setenv(render.BACKEND_ENV, "matplotlib")
+    for obj in OBJECTS:
+        for m in METHODS:
+            if (obj, m) != ("A", "Proposed"):
+                (run_dir / "reports" / "shapes" / obj / f"{m}.ply").unlink()
+    result = _invoke(run_dir)
+    assert result.exit_code == 0, result.output
+    png = (run_dir / "reports" / "figures" / "render_A_Proposed.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "matplotlib renderer" in (run_dir / "reports" / "report.html").read_text(encoding="utf-8")
