@@ -34,9 +34,26 @@ EXACT_CDIST = "donot_use_mm_for_euclid_dist"
 """torch.cdist mode that computes each distance from coordinate differences."""
 
 GRID_CELL_FACTOR = 4.0
-"""Grid cell edge as a multiple of the target's median point spacing: about two points per
-occupied cell of a surface, so a ring-1 search sees a few dozen points."""
+"""Ring-search grid cell edge as a multiple of the target's median point spacing: about two
+points per occupied cell of a surface, so a ring-1 search sees a few dozen points. Used only
+by the exact fall-backs (queries far from the target) and the rare full searches of a cut cloud."""
 
+LIST_CELL_FACTOR = 1.0
+"""Cell edge of the target's certified candidate lists, in median spacings. A query at
+distance u from the target scans the entries within about ``u + cell`` of its cell, so small
+cells mean short scans; at one spacing a query scans about 3 to 6 entries."""
+
+LIST_CAP = 64
+"""Longest certified list kept; cells farther from the target (whose lists grow with the
+distance) use the ring search instead."""
+
+LIST_MARGIN_FACTOR = 8.0
+"""The lists cover the target's box grown by this many spacings (where the cut points land),
+clipped to the state's box grown by :data:`GRID_CELL_FACTOR` spacings."""
+
+BLOCK_CELL_FACTOR = 6.0
+"""Edge of the blocks (groups of nearby points with a bounding box) that a plane skips when
+they lie below it, in median spacings."""
 
 @dataclass(frozen=True)
 class Rollout:
@@ -73,7 +90,31 @@ def _assemble(
     penalty: float,
 ) -> Rollout:
     costs = (chamfer + penalty * overcut + eta * variance).mean(axis=1)
+    # A NaN deviation makes the plane n.p = z + NaN, which the geometry reads as "cuts
+    # nothing": a finite, harmless-looking cost. The sequence is broken, so its cost is NaN
+    # (the optimizers rank NaN last and count it).
+    broken = ~(np.isfinite(deviation) & np.isfinite(variance)).all(axis=1)
+    costs = np.where(broken, np.nan, costs)
     return Rollout(costs, chamfer, overcut.astype(bool), variance, deviation, features)
+
+
+def _median_spacing(points: FloatArray) -> float:
+    """Median distance from a point to its nearest other point; a positive fallback for
+    degenerate clouds (one point, or more than half of them duplicates)."""
+    if points.shape[0] >= 2:
+        nn, _ = cKDTree(points).query(points, k=2)
+        spacing = float(np.median(nn[:, 1]))
+        if np.isfinite(spacing) and spacing > 0.0:
+            return spacing
+    extent = float(np.ptp(points, axis=0).max()) if points.shape[0] else 0.0
+    return extent / 16.0 if extent > 0.0 else 1.0
+
+
+def _finite_max_abs(values: FloatArray) -> float:
+    """Largest finite ``|value|`` (0 if none): the scale of the round-off margins."""
+    a = np.abs(np.asarray(values, dtype=np.float64))
+    finite = a[np.isfinite(a)]
+    return float(finite.max()) if finite.size else 0.0
 
 
 class RolloutEvaluator:
@@ -103,8 +144,10 @@ class RolloutEvaluator:
         cuda = torch.cuda.is_available()
         self.device = torch.device(device or ("cuda" if cuda else "cpu"))
         self.backend = ("torch" if self.device.type == "cuda" else "fast") if backend == "auto" else backend
-        spacing, _ = cKDTree(self.target).query(self.target, k=2)
-        self.cell = float(GRID_CELL_FACTOR * np.median(spacing[:, 1]))
+        self.spacing = _median_spacing(self.target)
+        self.cell = GRID_CELL_FACTOR * self.spacing
+        self._index: kernels.TargetIndex | None = None
+        self._covered: tuple[FloatArray, FloatArray] | None = None
 
     def evaluate(
         self, state: Cloud, sequences: ActionSequences, deviation: DeviationModel, eta: float
@@ -116,11 +159,27 @@ class RolloutEvaluator:
 
     # -- the fast, exact CPU path ------------------------------------------------------------
 
-    def _grid(self, state: Cloud) -> tuple[FloatArray, IntArrayLike, float]:
-        lo = np.minimum(state.min(axis=0), self.target.min(axis=0)) - self.cell
-        hi = np.maximum(state.max(axis=0), self.target.max(axis=0)) + self.cell
-        dims = np.maximum(np.ceil((hi - lo) / self.cell).astype(np.int64), 1)
-        return lo, dims, self.cell
+    def _grid(self, state: FloatArray) -> kernels.TargetIndex:
+        """The target's index, built on first use and again when a state leaves the box it
+        covers (states shrink as they are cut, so normally once per evaluator)."""
+        lo_s, hi_s = state.min(axis=0), state.max(axis=0)
+        cov = self._covered
+        if self._index is None or cov is None or np.any(lo_s < cov[0]) or np.any(hi_s > cov[1]):
+            lo_t, hi_t = self.target.min(axis=0), self.target.max(axis=0)
+            ring = (np.minimum(lo_s, lo_t) - self.cell, np.maximum(hi_s, hi_t) + self.cell)
+            grow = LIST_MARGIN_FACTOR * self.spacing
+            lists = (np.maximum(lo_t - grow, ring[0]), np.minimum(hi_t + grow, ring[1]))
+            self._index = kernels.build_target_index(
+                self.target,
+                ring,
+                self.cell,
+                lists,
+                LIST_CELL_FACTOR * self.spacing,
+                BLOCK_CELL_FACTOR * self.spacing,
+                LIST_CAP,
+            )
+            self._covered = (np.minimum(lo_s, lo_t), np.maximum(hi_s, hi_t))
+        return self._index
 
     def evaluate_fast(
         self, state: Cloud, sequences: ActionSequences, deviation: DeviationModel, eta: float
@@ -129,32 +188,37 @@ class RolloutEvaluator:
         seq = _check_sequences(sequences)
         s = np.ascontiguousarray(state, dtype=np.float64)
         k_count, horizon = seq.shape[:2]
-        origin, dims, h = self._grid(s)
-        t_start, t_order = kernels.build_grid(self.target, origin, h, dims)
-        s_start, s_order = kernels.build_grid(s, origin, h, dims)
-        to_t, to_i = kernels.nearest_all(s, self.target, t_order, t_start, origin, h, dims)
-        from_t, from_i = kernels.nearest_all(self.target, s, s_order, s_start, origin, h, dims)
-        clouds = np.repeat(s[None], k_count, axis=0)
-        to_target = np.repeat(to_t[None], k_count, axis=0)
-        to_idx = np.repeat(to_i[None], k_count, axis=0)
-        from_target = np.repeat(from_t[None], k_count, axis=0)
-        from_idx = np.repeat(from_i[None], k_count, axis=0)
+        tg = self._grid(s)
+        st = kernels.build_state_index(s, tg, BLOCK_CELL_FACTOR * self.spacing)
+        buf = kernels.empty_buffers(k_count, s.shape[0], self.target.shape[0])
+        frames = np.ascontiguousarray(plane_frames(seq))  # (K, H, 3, 3)
+        scale = max(np.abs(s).max(), np.abs(tg.points).max())
         chamfer = np.empty((k_count, horizon))
         overcut = np.empty((k_count, horizon))
         variance = np.empty((k_count, horizon))
         dzs = np.empty((k_count, horizon))
         feats = np.empty((k_count, horizon, 4))
+        if k_count == 0 or horizon == 0:
+            return _assemble(chamfer, overcut, variance, dzs, feats, eta, self.overcut_penalty)
+        commanded = np.ascontiguousarray(seq[:, :, 2])
+        tol = max(tg.tol, kernels.tolerance(max(scale, _finite_max_abs(commanded))))
+        workers = kernels.workers(k_count)
+        first = np.ascontiguousarray(frames[:, 0])
+        feats[:, 0] = kernels.state_features(tg, st, buf, first, commanded[:, 0], tol, workers)
         for tau in range(horizon):
             actions = np.ascontiguousarray(seq[:, tau])
-            frames = np.ascontiguousarray(plane_frames(actions))
-            feats[:, tau] = kernels.removal_features_batch(clouds, frames, actions[:, 2])
             dzs[:, tau], variance[:, tau] = predict_deviation(deviation, feats[:, tau], actions)
-            normals = np.ascontiguousarray(frames[:, 2])
+            normals = np.ascontiguousarray(frames[:, tau, 2])
             offsets = actions[:, 2] + dzs[:, tau]
-            chamfer[:, tau], overcut[:, tau] = kernels.cut_and_score(
-                clouds, to_target, to_idx, from_target, from_idx, normals, offsets,
-                self.target, t_order, t_start, origin, h, dims,
-            )  # fmt: skip
+            last = tau + 1 == horizon
+            next_frames = np.empty((0, 3, 3)) if last else np.ascontiguousarray(frames[:, tau + 1])
+            next_offsets = np.empty(0) if last else commanded[:, tau + 1]
+            step_tol = max(tol, kernels.tolerance(_finite_max_abs(offsets)))
+            chamfer[:, tau], overcut[:, tau], f = kernels.rollout_step(
+                tg, st, buf, normals, offsets, next_frames, next_offsets, step_tol, workers
+            )
+            if not last:
+                feats[:, tau + 1] = f
         return _assemble(chamfer, overcut, variance, dzs, feats, eta, self.overcut_penalty)
 
     # -- the brute-force reference (torch; the GPU path) ----------------------------------
@@ -224,5 +288,3 @@ class RolloutEvaluator:
                 chamfer[k0 : k0 + chunk, tau] = (forward + backward).cpu().numpy()
         return _assemble(chamfer, overcut, variance, dzs, feats, eta, self.overcut_penalty)
 
-
-IntArrayLike = np.ndarray
