@@ -153,3 +153,18 @@ def test_a_stage_with_a_corrupt_input_fails_cleanly_and_keeps_outputs(tiny: Path
     assert len(result.output.strip().splitlines()) == 1
     assert (tiny / "reports/mbrl/seed0-alpha3.0.json").read_bytes() == before
     assert (tiny / "models/csdm/A/seed0-alpha3.0/episode_02").is_dir()
+
+
+def test_bench_prints_one_json_line_with_an_exact_fast_path(tiny: Path) -> None:
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(tiny)
+        result = CliRunner().invoke(
+            app, ["bench", "--clouds-dir", "data/clouds", "-K", "16", "-H", "2", "--repeats", "2"]
+        )
+    assert result.exit_code == 0, result.output
+    line = [x for x in result.stdout.splitlines() if x.startswith("{")]
+    assert len(line) == 1
+    data = json.loads(line[0])
+    assert {"K", "H", "D", "median_s", "bruteforce_median_s", "speedup", "max_rel_cost_diff"} <= set(data)
+    assert (data["K"], data["H"], data["D"]) == (16, 2, 256)
+    assert data["max_rel_cost_diff"] <= 1e-6

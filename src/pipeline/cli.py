@@ -1,13 +1,61 @@
-"""The ``grind`` command line: one subcommand per pipeline stage (``grind <stage> --help``)."""
+"""The ``grind`` command line: one subcommand per pipeline stage (``grind <stage> --help``).
+
+Stage modules are imported only when their command runs: they pull in torch, numba,
+scikit-learn, MLflow and Open3D, which would otherwise cost every ``grind`` call seconds.
+"""
 
 from __future__ import annotations
 
-import typer
+import importlib
+from typing import Any
 
-from pipeline.stages import bench, collect, evaluate, generalize, mbrl, prepare
+import click
+import typer
+import typer.core
+import typer.main
+
+STAGES: dict[str, tuple[str, str]] = {
+    "objects": ("pipeline.stages.objects", "Write the CAD meshes of objects A, B and C."),
+    "prepare": ("pipeline.stages.prepare", "Check each object's meshes and sample its point clouds."),
+    "collect": ("pipeline.stages.collect", "Initial random cutting surfaces of one seed."),
+    "mbrl": ("pipeline.stages.mbrl", "MBRL episodes of one seed and alpha, logged to MLflow."),
+    "evaluate": ("pipeline.stages.evaluate", "Compare the methods on the training object."),
+    "generalize": ("pipeline.stages.generalize", "Use the learned CSDM unchanged on other objects."),
+    "report": ("pipeline.stages.report", "Build reports/report.html and its Markdown twin."),
+    "render": ("pipeline.stages.render", "Draw an object or a saved cloud as a PNG."),
+    "bench": ("pipeline.stages.bench", "Time one MPC planning step: fast exact cost vs brute force."),
+}
+"""Command name -> (module holding its ``command`` function, one-line help)."""
+
+
+class LazyStages(typer.core.TyperGroup):
+    """A group that lists the stages from :data:`STAGES` and imports one only to run it."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return list(STAGES)
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        if cmd_name not in STAGES:
+            return None
+        module = importlib.import_module(STAGES[cmd_name][0])
+        single = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
+        single.command(cmd_name, help=STAGES[cmd_name][1])(module.command)
+        command = typer.main.get_command(single)
+        command.name = cmd_name
+        return command
+
+    def format_help(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        # Plain click help: typer's rich help would import every stage to read its help.
+        super(typer.core.TyperGroup, self).format_help(ctx, formatter)
+
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        with formatter.section("Commands"):
+            formatter.write_dl([(name, help_text) for name, (_, help_text) in STAGES.items()])
+
 
 app = typer.Typer(
     name="grind",
+    cls=LazyStages,
     help="Cutting-surface-aware MBRL for robotic grinding: the stages of the pipeline.",
     no_args_is_help=True,
     add_completion=False,
@@ -17,18 +65,10 @@ app = typer.Typer(
 
 @app.callback()
 def _root() -> None:
-    """Keep ``grind <stage>`` a group even while only one stage is registered."""
+    """Cutting-surface-aware MBRL for robotic grinding: the stages of the pipeline."""
 
 
-app.command("prepare")(prepare.command)
-app.command("collect")(collect.command)
-app.command("mbrl")(mbrl.command)
-app.command("evaluate")(evaluate.command)
-app.command("generalize")(generalize.command)
-app.command("bench")(bench.command)
-
-
-def main() -> None:
+def main(*args: Any) -> None:
     """Console-script entry point."""
     app()
 
