@@ -3,7 +3,7 @@
 # `dvc repro` runs it on params.yaml; `dvc exp run -S key=value` changes one setting.
 stages:
   prepare:
-    cmd: grind prepare --params params.yaml --out-dir data/clouds
+    cmd: grind prepare --params params.yaml --out-dir data/clouds --timing reports/timings/prepare.json
     deps:
       - data/objects
       - src/pipeline/stages/prepare.py
@@ -14,6 +14,8 @@ stages:
       - prepare
     outs:
       - data/clouds
+      - reports/timings/prepare.json:
+          cache: false
 
   collect:
     matrix:

@@ -35,7 +35,7 @@ from pipeline.io.clouds import write_cloud
 from pipeline.io.meshes import check_inside, load_mesh
 from pipeline.objects.bounds import action_bounds
 from pipeline.objects.sampling import sample_surface_even
-from pipeline.stages.common import console, fail_cleanly, progress
+from pipeline.stages.common import TIMING_HELP, console, fail_cleanly, progress, records_time
 from pipeline.types import Cloud
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
@@ -210,6 +210,7 @@ def _with_sources(meta: dict[str, Any], entry: ObjectEntry) -> dict[str, Any]:
 
 
 @fail_cleanly
+@records_time("prepare")
 def command(
     params: Annotated[Path, typer.Option(help="params.yaml to read (sections objects, prepare).")] = Path(
         "params.yaml"
@@ -221,6 +222,7 @@ def command(
         list[str] | None,
         typer.Option("--object", "-o", help="Object to prepare (repeat for several); default: all."),
     ] = None,
+    timing: Annotated[Path | None, typer.Option(help=TIMING_HELP)] = None,
 ) -> None:
     """Check each object's CAD meshes, sample its point clouds and write them with metadata."""
     raw = read_params(params)

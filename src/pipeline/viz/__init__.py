@@ -1,0 +1,1 @@
+"""Pictures: point clouds and meshes rendered to PNG, coloured by what is left to grind."""
