@@ -9,4 +9,11 @@ methods), ``sim`` (the virtual grinding cell), ``objects`` (CAD and sampling), `
 (files), ``stages`` (the DVC stages behind the ``grind`` CLI) and ``viz`` (pictures).
 """
 
+import os as _os
+
+# numba's parallel kernels: its own workqueue first (measured faster here than OpenMP, which
+# contends with torch's OpenMP pool; we never call kernels from several threads at once), and
+# TBB last, since numba skips an old TBB with a warning on every run.
+_os.environ.setdefault("NUMBA_THREADING_LAYER_PRIORITY", "workqueue omp tbb")
+
 __version__ = "0.1.0"
