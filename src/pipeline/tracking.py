@@ -117,6 +117,17 @@ def log_curve(name: str, values: Any, start: int = 0) -> None:
             mlflow.log_metric(name, float(value), step=start + i)
 
 
+@contextlib.contextmanager
+def _quiet_feature_names() -> Iterator[None]:
+    """MLflow checks the input example (a DataFrame, for the signature's column names) against
+    the model, which was fitted on arrays; scikit-learn warns about that on every save."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="X has feature names", category=UserWarning)
+        yield
+
+
 def _requirements() -> list[str]:
     """Pinned requirements of a CSDM model (given, so MLflow does not infer them slowly)."""
     from importlib.metadata import version
@@ -154,15 +165,16 @@ def save_csdm(csdm: CSDM, path: str | Path) -> Path:
     tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", dir=dest.parent))
     shutil.rmtree(tmp)
     try:
-        mlflow.sklearn.save_model(
-            csdm.gps[0],
-            str(tmp),
-            signature=_signature(csdm),
-            input_example=_example(csdm),
-            serialization_format="skops",
-            skops_trusted_types=SKOPS_TRUSTED_TYPES,
-            pip_requirements=_requirements(),
-        )
+        with _quiet_feature_names():
+            mlflow.sklearn.save_model(
+                csdm.gps[0],
+                str(tmp),
+                signature=_signature(csdm),
+                input_example=_example(csdm),
+                serialization_format="skops",
+                skops_trusted_types=SKOPS_TRUSTED_TYPES,
+                pip_requirements=_requirements(),
+            )
         if dest.exists():
             shutil.rmtree(dest)
         tmp.rename(dest)
@@ -176,16 +188,17 @@ def log_csdm(csdm: CSDM, name: str, step: int = 0) -> str:
     """Log a CSDM to the active run; returns the model URI."""
     import mlflow.sklearn
 
-    info = mlflow.sklearn.log_model(
-        csdm.gps[0],
-        name=name,
-        signature=_signature(csdm),
-        input_example=_example(csdm),
-        serialization_format="skops",
-        skops_trusted_types=SKOPS_TRUSTED_TYPES,
-        pip_requirements=_requirements(),
-        step=step,
-    )
+    with _quiet_feature_names():
+        info = mlflow.sklearn.log_model(
+            csdm.gps[0],
+            name=name,
+            signature=_signature(csdm),
+            input_example=_example(csdm),
+            serialization_format="skops",
+            skops_trusted_types=SKOPS_TRUSTED_TYPES,
+            pip_requirements=_requirements(),
+            step=step,
+        )
     return str(info.model_uri)
 
 
