@@ -38,7 +38,7 @@ GRID_CELL_FACTOR = 4.0
 points per occupied cell of a surface, so a ring-1 search sees a few dozen points. Used only
 by the exact fall-backs (queries far from the target) and the rare full searches of a cut cloud."""
 
-LIST_CELL_FACTOR = 1.0
+LIST_CELL_FACTOR = 2.0
 """Cell edge of the target's certified candidate lists, in median spacings. A query at
 distance u from the target scans the entries within about ``u + cell`` of its cell, so small
 cells mean short scans; at one spacing a query scans about 3 to 6 entries."""
@@ -51,9 +51,21 @@ LIST_MARGIN_FACTOR = 8.0
 """The lists cover the target's box grown by this many spacings (where the cut points land),
 clipped to the state's box grown by :data:`GRID_CELL_FACTOR` spacings."""
 
+MOVED_CELL_FACTOR = 3.0
+"""Cell edge of the grid of the points one plane moves, in median spacings: a target point
+looks for a nearer moved point within about its nearest distance, one to a few spacings."""
+
+MAX_RING_CELLS = 2**15
+"""Most cells of the ring-search grid (a cut cloud's grid is rebuilt in it for full searches,
+so its size is paid each time); a wider box gets coarser cells, still exact."""
+
+MAX_LIST_CELLS = 2**18
+"""Most cells of the certified lists' grid; a wider target box gets coarser cells."""
+
 BLOCK_CELL_FACTOR = 6.0
 """Edge of the blocks (groups of nearby points with a bounding box) that a plane skips when
 they lie below it, in median spacings."""
+
 
 @dataclass(frozen=True)
 class Rollout:
@@ -110,6 +122,14 @@ def _median_spacing(points: FloatArray) -> float:
     return extent / 16.0 if extent > 0.0 else 1.0
 
 
+def _cell_within(box: tuple[FloatArray, FloatArray], h: float, max_cells: int) -> float:
+    """Cell edge >= h giving a grid of at most ``max_cells`` cells over ``box``."""
+    extent = np.maximum(box[1] - box[0], 0.0)
+    while np.prod(np.maximum(np.ceil(extent / h), 1.0)) > max_cells:
+        h *= 1.25
+    return float(h)
+
+
 def _finite_max_abs(values: FloatArray) -> float:
     """Largest finite ``|value|`` (0 if none): the scale of the round-off margins."""
     a = np.abs(np.asarray(values, dtype=np.float64))
@@ -148,6 +168,7 @@ class RolloutEvaluator:
         self.cell = GRID_CELL_FACTOR * self.spacing
         self._index: kernels.TargetIndex | None = None
         self._covered: tuple[FloatArray, FloatArray] | None = None
+        self._workspace: kernels.RolloutBuffers | None = None
 
     def evaluate(
         self, state: Cloud, sequences: ActionSequences, deviation: DeviationModel, eta: float
@@ -172,14 +193,27 @@ class RolloutEvaluator:
             self._index = kernels.build_target_index(
                 self.target,
                 ring,
-                self.cell,
+                _cell_within(ring, self.cell, MAX_RING_CELLS),
                 lists,
-                LIST_CELL_FACTOR * self.spacing,
+                _cell_within(lists, LIST_CELL_FACTOR * self.spacing, MAX_LIST_CELLS),
                 BLOCK_CELL_FACTOR * self.spacing,
                 LIST_CAP,
             )
             self._covered = (np.minimum(lo_s, lo_t), np.maximum(hi_s, hi_t))
         return self._index
+
+    def _buffers(self, k_count: int, d_count: int) -> kernels.RolloutBuffers:
+        """Empty rollout buffers for K candidates of D points, reused from the last call of the
+        same shape: a fresh set (about 120 MB of address space at K = 1000, D = Dt = 2048) costs
+        more in page faults than a whole rollout. Holds no results between calls, only memory;
+        like the rest of the evaluator it is not meant for concurrent calls."""
+        ws = self._workspace
+        if ws is None or ws.moved_index.shape != (k_count, d_count):
+            ws = kernels.empty_buffers(k_count, d_count, self.target.shape[0])
+            self._workspace = ws
+        ws.n_moved[:] = 0
+        ws.n_changed[:] = 0
+        return ws
 
     def evaluate_fast(
         self, state: Cloud, sequences: ActionSequences, deviation: DeviationModel, eta: float
@@ -189,8 +223,10 @@ class RolloutEvaluator:
         s = np.ascontiguousarray(state, dtype=np.float64)
         k_count, horizon = seq.shape[:2]
         tg = self._grid(s)
-        st = kernels.build_state_index(s, tg, BLOCK_CELL_FACTOR * self.spacing)
-        buf = kernels.empty_buffers(k_count, s.shape[0], self.target.shape[0])
+        st = kernels.build_state_index(
+            s, tg, BLOCK_CELL_FACTOR * self.spacing, MOVED_CELL_FACTOR * self.spacing
+        )
+        buf = self._buffers(k_count, s.shape[0])
         frames = np.ascontiguousarray(plane_frames(seq))  # (K, H, 3, 3)
         scale = max(np.abs(s).max(), np.abs(tg.points).max())
         chamfer = np.empty((k_count, horizon))
@@ -200,11 +236,11 @@ class RolloutEvaluator:
         feats = np.empty((k_count, horizon, 4))
         if k_count == 0 or horizon == 0:
             return _assemble(chamfer, overcut, variance, dzs, feats, eta, self.overcut_penalty)
-        commanded = np.ascontiguousarray(seq[:, :, 2])
+        commanded = np.ascontiguousarray(seq[:, :, 2].T)  # (H, K)
         tol = max(tg.tol, kernels.tolerance(max(scale, _finite_max_abs(commanded))))
         workers = kernels.workers(k_count)
         first = np.ascontiguousarray(frames[:, 0])
-        feats[:, 0] = kernels.state_features(tg, st, buf, first, commanded[:, 0], tol, workers)
+        feats[:, 0] = kernels.state_features(st, first, commanded[0], tol, workers)
         for tau in range(horizon):
             actions = np.ascontiguousarray(seq[:, tau])
             dzs[:, tau], variance[:, tau] = predict_deviation(deviation, feats[:, tau], actions)
@@ -212,7 +248,7 @@ class RolloutEvaluator:
             offsets = actions[:, 2] + dzs[:, tau]
             last = tau + 1 == horizon
             next_frames = np.empty((0, 3, 3)) if last else np.ascontiguousarray(frames[:, tau + 1])
-            next_offsets = np.empty(0) if last else commanded[:, tau + 1]
+            next_offsets = np.empty(0) if last else commanded[tau + 1]
             step_tol = max(tol, kernels.tolerance(_finite_max_abs(offsets)))
             chamfer[:, tau], overcut[:, tau], f = kernels.rollout_step(
                 tg, st, buf, normals, offsets, next_frames, next_offsets, step_tol, workers
@@ -287,4 +323,3 @@ class RolloutEvaluator:
                 backward = dist.amin(dim=1).square().mean(dim=1)
                 chamfer[k0 : k0 + chunk, tau] = (forward + backward).cpu().numpy()
         return _assemble(chamfer, overcut, variance, dzs, feats, eta, self.overcut_penalty)
-
