@@ -277,7 +277,8 @@ class RolloutEvaluator:
         dev = self.device
         k_count, horizon = seq.shape[:2]
         target = torch.as_tensor(self.target, device=dev)
-        clouds = torch.as_tensor(np.asarray(state, dtype=np.float64), device=dev).expand(k_count, -1, -1).clone()
+        start = torch.as_tensor(np.asarray(state, dtype=np.float64), device=dev)
+        clouds = start.expand(k_count, -1, -1).clone()
         d_count, t_count = clouds.shape[1], target.shape[0]
         chunk = max(1, chunk_pairs // (d_count * t_count))
         chamfer = np.empty((k_count, horizon))
