@@ -9,10 +9,10 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-import click
 import typer
 import typer.core
 import typer.main
+from typer._click import Command, Context, HelpFormatter
 
 STAGES: dict[str, tuple[str, str]] = {
     "objects": ("pipeline.stages.objects", "Write the CAD meshes of objects A, B and C."),
@@ -31,10 +31,10 @@ STAGES: dict[str, tuple[str, str]] = {
 class LazyStages(typer.core.TyperGroup):
     """A group that lists the stages from :data:`STAGES` and imports one only to run it."""
 
-    def list_commands(self, ctx: click.Context) -> list[str]:
+    def list_commands(self, ctx: Context) -> list[str]:
         return list(STAGES)
 
-    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+    def get_command(self, ctx: Context, cmd_name: str) -> Command | None:
         if cmd_name not in STAGES:
             return None
         module = importlib.import_module(STAGES[cmd_name][0])
@@ -44,11 +44,11 @@ class LazyStages(typer.core.TyperGroup):
         command.name = cmd_name
         return command
 
-    def format_help(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+    def format_help(self, ctx: Context, formatter: HelpFormatter) -> None:
         # Plain click help: typer's rich help would import every stage to read its help.
         super(typer.core.TyperGroup, self).format_help(ctx, formatter)
 
-    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+    def format_commands(self, ctx: Context, formatter: HelpFormatter) -> None:
         with formatter.section("Commands"):
             formatter.write_dl([(name, help_text) for name, (_, help_text) in STAGES.items()])
 

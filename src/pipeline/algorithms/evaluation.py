@@ -142,8 +142,8 @@ def summarize(
     curves["reference_line"] = reference_line
     tables = []
     for m, eps in runs.items():
-        for r, e in enumerate(eps):
-            t = e.steps.copy()
+        for r, episode in enumerate(eps):
+            t = episode.steps.copy()
             t.insert(0, "run", r)
             t.insert(0, "method", m)
             tables.append(t)

@@ -12,6 +12,7 @@ logging reach the caller through callbacks.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -61,7 +62,7 @@ def collect_initial(
     lo_v, hi_v = volume_range
     lo, hi = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
     sim.reset()
-    rows = []
+    rows: list[dict[str, object]] = []
     drawn = 0
     batch = 256
     while len(rows) < n_init:
@@ -145,9 +146,10 @@ def run_mbrl(
     outcomes = []
     for episode in range(1, n_episodes + 1):
         policy = MPCPolicy("Proposed", mpc, csdm)
-        result = run_episode(
-            sim, policy, steps, plan_rng, None if on_step is None else (lambda t, e=episode: on_step(e, t))
-        )
+        step_cb: Callable[[int], None] | None = None
+        if on_step is not None:
+            step_cb = functools.partial(on_step, episode)
+        result = run_episode(sim, policy, steps, plan_rng, step_cb)
         steps_df = result.steps.copy()
         steps_df.insert(0, "episode", episode)
         data = pd.concat([data, steps_df], ignore_index=True)

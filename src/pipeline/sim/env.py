@@ -41,11 +41,12 @@ class GrindingEnv(gym.Env[FloatArray, FloatArray]):
         self.target = np.asarray(target, dtype=np.float64)
         self.model = model
         self.max_steps = int(max_steps)
-        self.action_space = gym.spaces.Box(
+        self._box = gym.spaces.Box(
             low=np.asarray(lower, dtype=np.float64),
             high=np.asarray(upper, dtype=np.float64),
             dtype=np.float64,
         )
+        self.action_space = self._box
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=self.initial.shape, dtype=np.float64)
         self._sim: GrindingSimulator | None = None
         self._t = 0
@@ -67,7 +68,7 @@ class GrindingEnv(gym.Env[FloatArray, FloatArray]):
         return obs, {"shape_error": self._sim.shape_error()}
 
     def step(self, action: FloatArray) -> tuple[FloatArray, float, bool, bool, dict[str, Any]]:
-        a = np.clip(np.asarray(action, dtype=np.float64), self.action_space.low, self.action_space.high)
+        a = np.clip(np.asarray(action, dtype=np.float64), self._box.low, self._box.high)
         result = self.sim.step(a)
         self._t += 1
         info = {

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline.config import check_range
-from pipeline.types import FloatArray
+from pipeline.types import BoolArray, FloatArray
 
 
 @dataclass(frozen=True)
@@ -138,5 +138,5 @@ class StepPhysics:
 
     normal_force_n: FloatArray
     tangential_force_n: FloatArray
-    protective_stop: FloatArray
+    protective_stop: BoolArray
     deviation_mm: FloatArray
