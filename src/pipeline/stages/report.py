@@ -193,7 +193,7 @@ def read_timings(folder: Path) -> dict[str, float]:
         try:
             out[path.stem] = float(data["seconds"])
         except (TypeError, KeyError, ValueError):
-            raise InputError("expected {\"stage\": ..., \"seconds\": <number>}", path) from None
+            raise InputError('expected {"stage": ..., "seconds": <number>}', path) from None
     if not out:
         raise FileNotFoundError(folder)
     return out
