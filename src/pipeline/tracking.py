@@ -36,9 +36,13 @@ SKOPS_TRUSTED_TYPES = [
 def repo_root(start: str | Path | None = None) -> Path:
     """The repository root, seen through DVC's temporary experiment copies.
 
-    ``dvc exp run --temp`` and queued experiments run in ``<root>/.dvc/tmp/exps/<tmp>``; the
-    root of such a copy is the original repository's.
+    DVC sets ``DVC_ROOT`` for every stage it runs, to the parent repository even when
+    ``dvc exp run --temp`` or a queued experiment runs in ``<root>/.dvc/tmp/exps/<tmp>``.
+    Outside DVC the root is found from the working directory (the copy's path, if any, is
+    cut at ``.dvc/tmp/exps``).
     """
+    if start is None and os.environ.get("DVC_ROOT"):
+        return Path(os.environ["DVC_ROOT"]).resolve()
     here = Path(start or Path.cwd()).resolve()
     text = str(here)
     marker = f"{os.sep}.dvc{os.sep}tmp{os.sep}exps{os.sep}"
