@@ -68,7 +68,7 @@ never share one, and 1000 candidates still make 63 chunks to balance."""
 
 
 @intrinsic
-def _claim(typingctx, counter):  # type: ignore[no-untyped-def]
+def _claim(typingctx, counter):
     """``counter[0] += 1`` atomically, returning the old value (``counter``: (1,) int64).
 
     Threads claim chunks of candidates from a shared counter, so that a thread the OS holds
@@ -77,7 +77,7 @@ def _claim(typingctx, counter):  # type: ignore[no-untyped-def]
     if not (isinstance(counter, types.Array) and counter.dtype == types.int64):
         return None
 
-    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+    def codegen(context, builder, signature, args):
         aryty = signature.args[0]
         ary = context.make_array(aryty)(context, builder, args[0])
         zero = context.get_constant(types.intp, 0)
