@@ -5,37 +5,42 @@ discrepancy of every predicted cloud: K H clouds of D points against a target of
 Computing all pairs is O(K H D Dt) (about 2e10 distances at K = 1000, H = 5, D = 2048); this
 module gets the same numbers with far less work, exactly.
 
-The target never changes, so it is indexed once (:func:`build_cell_lists`):
+The target never changes, so it is indexed once per evaluator (:func:`build_target_index`):
 
 * a grid of small cells, each holding a *certified candidate list*: every target point that
-  can be the nearest target point of some query in the cell, sorted by a lower bound of its
-  distance to the cell. A query scans its cell's list and stops at the first entry whose bound
-  exceeds the best distance so far. Queries outside the grid, or in a cell whose list would
-  be too long, fall back to an exact ring search in a coarser grid (:func:`nearest`);
-* blocks of nearby target points with their bounding boxes, so that a plane skips whole blocks
-  that lie far below it.
+  can be the nearest target point of some query in the cell, in ascending order of a lower
+  bound of its distance to the cell (:func:`build_cell_lists`). A query scans its cell's list
+  and stops at the first bound above the best distance so far, after a few entries. Queries
+  outside the grid, or in a cell whose list would be too long, use an exact ring search in a
+  coarser grid (:func:`nearest`);
+* blocks of nearby target points with their bounding boxes, which a plane skips whole when
+  they lie far enough below it.
 
 A candidate's cloud is the state plus the points its planes moved so far: a plane moves only
 the points on its removed side, onto the plane. Per candidate the rollout keeps only those
-points and the target points whose nearest cloud point changed (:class:`RolloutBuffers`),
-and each step (:func:`rollout_step`) works in a per-thread scratch copy of the state with the
-candidate's changes scattered into it (and undone afterwards):
+points and the target points whose nearest cloud point changed (:class:`RolloutBuffers`);
+the state is indexed once per call (:func:`build_state_index`). Each step
+(:func:`rollout_step`, one Python call per step since the deviation model runs in between):
 
-* cut: the points above the plane are found among the moved points and the state's blocks whose
-  bounding box reaches above the plane;
-* forward term (cloud to target): only the points moved now change; each asks the cell lists;
-* backward term (target to cloud): a target point's nearest distance ``d`` can change only if
-  its nearest cloud point moved, or if the plane is nearer than ``sqrt(d)`` (every moved point
-  lies on the plane). Then only the points moved now can be nearer, and they are searched
-  alone; only when the nearest point moved away and no moved point is as near as before
-  (which needs the target point above the plane, an over-cut) is the whole cut cloud searched,
-  in a grid built for it on demand;
-* features of the next commanded plane, from the same scratch cloud.
+* cut: the points above the plane are found among the moved points and in the state's blocks
+  whose bounding box reaches above the plane;
+* forward term (cloud to target): only the points moved now change; each asks the lists;
+* backward term (target to cloud): a target point's nearest squared distance d can change only
+  if its nearest cloud point moved, or if the plane passes within ``sqrt(d)`` of it (every
+  moved point lies on the plane). Then only the points moved now can be nearer, and they are
+  searched alone, in a 2-D grid over the plane (:func:`_grid_moved`). Only when the nearest
+  point moved away and no moved point is as near as before (which needs the target point above
+  the plane, an over-cut) is the whole cut cloud searched, in a grid built for it, around the
+  point's foot on the plane (:func:`nearest_lifted`);
+* over-cut, and the features of the next commanded plane, with the same block skipping.
+
+Threads claim chunks of candidates from a shared counter (:func:`_claim`), each in its own
+scratch copy of the state into which a candidate's changes are scattered and then undone.
 
 Every distance is computed as ``dx*dx + dy*dy + dz*dz`` from the same coordinates the brute
-force uses, so the per-point values are identical and only summation order differs.
-``fastmath`` stays off for that reason. Every skipped piece of work is skipped by a bound that
-holds in exact arithmetic with a margin (``REL_MARGIN``, ``tol``) far larger than float64
+force uses, so the per-point values are identical and only summation order differs;
+``fastmath`` stays off for that reason. Every piece of work skipped is skipped by a bound that
+holds in exact arithmetic with a margin (:data:`REL_MARGIN`, ``tol``) far larger than float64
 round-off, so the skip cannot change a computed minimum; each bound is proved where it is used.
 """
 
@@ -51,6 +56,12 @@ from numba.extending import intrinsic
 from pipeline.types import BoolArray, FloatArray, IntArray
 
 _JIT = {"cache": True, "fastmath": False, "nogil": True}
+
+_NO_RC = {**_JIT, "_nrt": False}
+"""For the rollout's inner functions, which allocate nothing: compiled without the runtime's
+reference counting. Numba otherwise updates the count of every array handed to an inlined
+helper, atomically, on every call; that measured 10 to 20 % of the run time on one thread,
+and more on two, where the shared indexes' counts bounce between the cores."""
 
 REL_MARGIN = 1e-9
 """Relative slack on every squared-distance bound. A float64 squared distance carries at most
@@ -726,10 +737,10 @@ def _nearest_listed(
 
 
 @nb.njit(**_JIT)
-def nearest_target_all(queries: FloatArray, tg: TargetIndex) -> tuple[FloatArray, IntArray]:
+def nearest_target_all(queries: FloatArray, tg: TargetIndex, pad: float) -> tuple[FloatArray, IntArray]:
     """Exact nearest target point of every row of ``queries`` ``(M, 3)``: squared distances
-    ``(M,)`` and indices ``(M,)`` (certified lists, else the ring search). Serial, as
-    :func:`nearest_all`."""
+    ``(M,)`` and indices ``(M,)`` (certified lists, else the ring search with ``pad``, at least
+    :func:`tolerance` of the queries and ``tg.tol``). Serial, as :func:`nearest_all`."""
     m = queries.shape[0]
     out_d = np.empty(m)
     out_i = np.empty(m, dtype=np.int64)
@@ -744,12 +755,11 @@ def nearest_target_all(queries: FloatArray, tg: TargetIndex) -> tuple[FloatArray
         tg.h,
         tg.dims,
     )
-    tol = tg.tol
     for q in range(m):
         qx, qy, qz = queries[q, 0], queries[q, 1], queries[q, 2]
         d, i = _nearest_listed(qx, qy, qz, t_pts, l_origin, l_h, l_dims, l_start, l_index, l_bound)
         if i < 0:
-            d, i = nearest(qx, qy, qz, t_pts, g_order, g_start, g_origin, g_h, g_dims, -1, tol)
+            d, i = nearest(qx, qy, qz, t_pts, g_order, g_start, g_origin, g_h, g_dims, -1, pad)
         out_d[q] = d
         out_i[q] = i
     return out_d, out_i
@@ -757,11 +767,8 @@ def nearest_target_all(queries: FloatArray, tg: TargetIndex) -> tuple[FloatArray
 
 # -- the rollout ------------------------------------------------------------------------------
 #
-# The per-candidate work runs in one function per thread (:func:`_rollout_worker`), which
-# unpacks the indexes into plain arrays once. Below it, helpers take plain arrays only: numba
-# updates the reference counts of every array inside a tuple argument on each call of a
-# function that it cannot simplify, and those atomic updates (contended between threads, since
-# the indexes are shared) cost more than the geometry.
+# The per-candidate work runs in one function per thread (:func:`_rollout_worker`), compiled
+# without reference counting (:data:`_NO_RC`); the parallel kernels around it allocate.
 
 
 @nb.njit(inline="always", **_JIT)
@@ -778,7 +785,7 @@ _MOVED_DIMS = 32
 :func:`_grid_moved`)."""
 
 
-@nb.njit(_nrt=False, **_JIT)
+@nb.njit(**_NO_RC)
 def _grid_moved(
     rows: FloatArray,
     moved_rows: IntArray,
@@ -829,7 +836,7 @@ def _grid_moved(
     return au, av, u0, v0, hu, hv, nu, nv
 
 
-@nb.njit(_nrt=False, **_JIT)
+@nb.njit(**_NO_RC)
 def _nearest_moved(
     tx: float,
     ty: float,
@@ -883,7 +890,7 @@ def _nearest_moved(
     return best, best_p
 
 
-@nb.njit(_nrt=False, **_JIT)
+@nb.njit(**_NO_RC)
 def _features_of(
     frame: FloatArray,
     z: float,
@@ -996,11 +1003,7 @@ def _new_scratch(tg: TargetIndex, st: StateIndex) -> _Scratch:
     )
 
 
-# Compiled without the runtime's reference counting (``_nrt=False``; it allocates nothing): numba
-# would otherwise update, atomically, the count of every array handed to each inlined helper on
-# every call, which measured 10 to 20 % of the run time on one thread, more on two (the
-# indexes are shared between the threads).
-@nb.njit(_nrt=False, **_JIT)
+@nb.njit(**_NO_RC)
 def _rollout_worker(
     next_chunk: IntArray,
     tg: TargetIndex,
@@ -1332,7 +1335,7 @@ def rollout_step(
     return chamfer, overcut, features
 
 
-@nb.njit(_nrt=False, **_JIT)  # (as _rollout_worker)
+@nb.njit(**_NO_RC)
 def _features_worker(
     next_chunk: IntArray,
     st: StateIndex,
@@ -1374,22 +1377,11 @@ def state_features(
 
 def _blocks(points: FloatArray, h: float) -> tuple[IntArray, IntArray]:
     """Group points ``(N, 3)`` by cell of a grid of edge h over their box: ``order (N,)`` and
-    ``start (B + 1,)``, block b being ``points[order[start[b]:start[b + 1]]]``.
-
-    Within a block the points follow a Z-order curve over its 4 x 4 x 4 sub-cells, so that
-    consecutive points are near each other (runs of moved points get small boxes)."""
+    ``start (B + 1,)``, block b being ``points[order[start[b]:start[b + 1]]]``."""
     lo, hi = points.min(axis=0), points.max(axis=0)
     dims = np.maximum(np.ceil((hi - lo) / h).astype(np.int64), 1)
-    fine = np.clip(np.floor((points - lo) / (h / 4.0)).astype(np.int64), 0, 4 * dims - 1)
-    block = ((fine[:, 0] // 4) * dims[1] + fine[:, 1] // 4) * dims[2] + fine[:, 2] // 4
-    sub = fine % 4
-    z_order = np.zeros(points.shape[0], dtype=np.int64)
-    for bit in range(2):
-        for axis in range(3):
-            z_order |= ((sub[:, axis] >> bit) & 1) << (3 * bit + axis)
-    order = np.lexsort((z_order, block)).astype(np.int64)
-    start = np.flatnonzero(np.diff(block[order], prepend=-1, append=-1)).astype(np.int64)
-    return order, start
+    cell_start, order = build_grid(points, lo, h, dims)
+    return order, np.unique(cell_start)
 
 
 def _block_boxes(points: FloatArray, start: IntArray) -> tuple[FloatArray, FloatArray]:
@@ -1456,9 +1448,9 @@ def build_state_index(state: FloatArray, tg: TargetIndex, block_h: float, moved_
     order, block_start = _blocks(state, block_h)
     pts = np.ascontiguousarray(state[order], dtype=np.float64)
     block_lo, block_hi = _block_boxes(pts, block_start)
-    to_target, _ = nearest_target_all(pts, tg)
-    s_start, s_order = build_grid(pts, tg.origin, tg.h, tg.dims)
     tol = max(tg.tol, tolerance(np.abs(pts).max()))
+    to_target, _ = nearest_target_all(pts, tg, tol)
+    s_start, s_order = build_grid(pts, tg.origin, tg.h, tg.dims)
     from_target, from_index = nearest_all(tg.points, pts, s_order, s_start, tg.origin, tg.h, tg.dims, tol)
     from_block_max = np.maximum.reduceat(from_target, tg.block_start[:-1])
     return StateIndex(

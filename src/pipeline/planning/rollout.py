@@ -39,13 +39,14 @@ points per occupied cell of a surface, so a ring-1 search sees a few dozen point
 by the exact fall-backs (queries far from the target) and the rare full searches of a cut cloud."""
 
 LIST_CELL_FACTOR = 2.0
-"""Cell edge of the target's certified candidate lists, in median spacings. A query at
-distance u from the target scans the entries within about ``u + cell`` of its cell, so small
-cells mean short scans; at one spacing a query scans about 3 to 6 entries."""
+"""Cell edge of the target's certified candidate lists, in median spacings. Smaller cells
+give shorter lists but more of them; one spacing scanned fewer entries yet ran no faster (the
+lists then outgrow the cache) and took eight times longer to build."""
 
-LIST_CAP = 64
+LIST_CAP = 128
 """Longest certified list kept; cells farther from the target (whose lists grow with the
-distance) use the ring search instead."""
+distance) use the ring search instead. 64 sent the cut points of an initial state with 5 mm
+of material to the ring search and doubled the rollout's time there."""
 
 LIST_MARGIN_FACTOR = 8.0
 """The lists cover the target's box grown by this many spacings (where the cut points land),
