@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.algorithms.policies import Policy
-from pipeline.sim.simulator import GrindingSimulator
+from pipeline.sim.simulator import GrindingSimulator, StepResult
 from pipeline.types import Cloud
 
 STEP_COLUMNS = (
@@ -20,6 +20,32 @@ STEP_COLUMNS = (
 """Columns of an episode table: one row per executed step ``t = 1..T``. ``shape_error`` is
 after the step; ``V_geom, w, h, d`` are the removal features of the commanded plane on the
 state before it (the CSDM's inputs), ``dz`` the deviation the cell made."""
+
+
+def step_record(
+    t: int, result: StepResult, dz_pred: float, predicted_shape_error: float, n_invalid: int
+) -> dict[str, object]:
+    """One row of :data:`STEP_COLUMNS` for an executed step."""
+    return {
+        "t": t,
+        "roll": result.commanded[0],
+        "pitch": result.commanded[1],
+        "z": result.commanded[2],
+        "z_actual": result.actual[2],
+        "dz": result.deviation_mm,
+        "dz_pred": dz_pred,
+        "V_geom": result.features[0],
+        "w": result.features[1],
+        "h": result.features[2],
+        "d": result.features[3],
+        "normal_force_n": result.normal_force_n,
+        "tangential_force_n": result.tangential_force_n,
+        "protective_stop": result.protective_stop,
+        "overcut": result.overcut,
+        "shape_error": result.shape_error,
+        "predicted_shape_error": predicted_shape_error,
+        "n_invalid": n_invalid,
+    }
 
 
 @dataclass(frozen=True)
@@ -53,26 +79,9 @@ def run_episode(
         state = sim.observe()
         errors.append(result.shape_error)
         rows.append(
-            {
-                "t": t,
-                "roll": result.commanded[0],
-                "pitch": result.commanded[1],
-                "z": result.commanded[2],
-                "z_actual": result.actual[2],
-                "dz": result.deviation_mm,
-                "dz_pred": decision.predicted_deviation,
-                "V_geom": result.features[0],
-                "w": result.features[1],
-                "h": result.features[2],
-                "d": result.features[3],
-                "normal_force_n": result.normal_force_n,
-                "tangential_force_n": result.tangential_force_n,
-                "protective_stop": result.protective_stop,
-                "overcut": result.overcut,
-                "shape_error": result.shape_error,
-                "predicted_shape_error": decision.predicted_shape_error,
-                "n_invalid": decision.n_invalid,
-            }
+            step_record(
+                t, result, decision.predicted_deviation, decision.predicted_shape_error, decision.n_invalid
+            )
         )
         if on_step is not None:
             on_step(t)

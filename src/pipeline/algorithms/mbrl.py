@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from pipeline.algorithms.episode import STEP_COLUMNS, Episode, run_episode
+from pipeline.algorithms.episode import STEP_COLUMNS, Episode, run_episode, step_record
 from pipeline.algorithms.policies import MPCPolicy
 from pipeline.geometry import overcuts, removal_features
 from pipeline.models.csdm import CSDM
@@ -81,29 +81,7 @@ def collect_initial(
         if pick.size == 0:
             continue
         result = sim.step(draws[pick[0]])
-        rows.append(
-            {
-                "episode": 0,
-                "t": len(rows) + 1,
-                "roll": result.commanded[0],
-                "pitch": result.commanded[1],
-                "z": result.commanded[2],
-                "z_actual": result.actual[2],
-                "dz": result.deviation_mm,
-                "dz_pred": np.nan,
-                "V_geom": result.features[0],
-                "w": result.features[1],
-                "h": result.features[2],
-                "d": result.features[3],
-                "normal_force_n": result.normal_force_n,
-                "tangential_force_n": result.tangential_force_n,
-                "protective_stop": result.protective_stop,
-                "overcut": result.overcut,
-                "shape_error": result.shape_error,
-                "predicted_shape_error": np.nan,
-                "n_invalid": 0,
-            }
-        )
+        rows.append({"episode": 0, **step_record(len(rows) + 1, result, np.nan, np.nan, 0)})
         if on_step is not None:
             on_step(len(rows))
     return pd.DataFrame(rows, columns=list(DATA_COLUMNS))
