@@ -8,7 +8,7 @@ objects:
 prepare: {n_points: 256, seed: 0, oversample: 8}
 sim: {}
 mpc: {n_samples: 48, horizon: 2}
-csdm: {inputs: [V_geom, roll], n_restarts: 0}
+csdm: {inputs: [V_geom, roll], n_restarts: 0, stop_c: 10.0}
 collect: {object: A, n_init: 6, volume_range_mm: [0.0, 4.0]}
 mbrl: {seeds: [0, 1, 2], alphas: [3.0], n_episodes: 2, steps: 3}
 evaluate: {object: A, alpha: 3.0, steps: 3, runs: 6, seed: 1000, first_step_plannings: 3}

@@ -51,6 +51,7 @@ mpc:
   n_samples: 1000             # K: candidate sequences per planning step
   horizon: 5                  # H
   overcut_penalty: 1000.0     # cost of a step whose predicted plane cuts the target
+  stop_penalty: 1000.0        # cost per unit of predicted protective-stop probability (ours; 0: the paper)
   beta: 0.0                   # variance reduction factor (simulation: 0)
   cem_iterations: 4           # CEM only: populations of n_samples / cem_iterations
   cem_elite_frac: 0.1         # CEM only: fraction kept as elites
@@ -60,6 +61,7 @@ mpc:
 csdm:
   inputs: [V_geom, roll]      # simulation inputs; real robot: [V_geom, w, h, d, roll, pitch]
   n_restarts: 1               # marginal-likelihood optimiser restarts per fit
+  stop_c: 10.0                # protective-stop model (ours): inverse L2 strength of its logistic fit
 
 # Initial random data (Algorithm 1, lines 4-11), one data set per seed of mbrl.seeds.
 collect:

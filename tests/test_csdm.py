@@ -12,6 +12,7 @@ import pytest
 from pipeline import tracking
 from pipeline.models.csdm import CSDM, INPUT_COLUMNS, model_inputs
 from pipeline.models.deviation import DeviationModel
+from pipeline.models.stop import StopModel
 
 INPUTS = ("V_geom", "roll")
 N_TRAIN = 80
@@ -32,11 +33,16 @@ def _training_data(n: int = N_TRAIN, noise: float = 0.01) -> tuple[np.ndarray, n
     return x, law(x[:, 0], x[:, 1]) + data_rng.normal(0.0, noise, n)
 
 
+STOP_V = 3.0
+"""The training data's protective stops: V_geom above this."""
+
+
 def _fit(seed: int = 1, n: int = N_TRAIN, n_restarts: int = 1) -> CSDM:
     x, y = _training_data(n)
+    stop = StopModel.fit(x, x[:, 0] > STOP_V, INPUTS, c=10.0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # sklearn's ConvergenceWarning at a hyperparameter bound
-        return CSDM(INPUTS, n_restarts=n_restarts).fit(x, y, np.random.default_rng(seed))
+        return CSDM(INPUTS, n_restarts=n_restarts, stop=stop).fit(x, y, np.random.default_rng(seed))
 
 
 @pytest.fixture(scope="module")
@@ -179,15 +185,26 @@ def mlflow_store(tmp_path, monkeypatch):
     mlflow.set_tracking_uri(None)
 
 
-def test_saved_and_loaded_csdm_predicts_the_same(fitted, queries, tmp_path):
-    """save_csdm then load_csdm: same input names, same mean and variance (to 1e-10)."""
-    path = tracking.save_csdm(fitted, tmp_path / "csdm")
-    loaded = tracking.load_csdm(path)
+def _assert_same_predictions(loaded: CSDM, fitted: CSDM, queries: np.ndarray) -> None:
+    """Same input names, mean and variance (to 1e-10) and stop probability (exactly)."""
     assert loaded.inputs == fitted.inputs
     mean, var = fitted.predict_x(queries)
     mean_l, var_l = loaded.predict_x(queries)
     np.testing.assert_allclose(mean_l, mean, rtol=0, atol=1e-10)
     np.testing.assert_allclose(var_l, var, rtol=0, atol=1e-10)
+    feats = np.c_[queries[:, 0], np.zeros((len(queries), 3))]
+    actions = np.c_[queries[:, 1], np.zeros((len(queries), 2))]
+    p = fitted.stop_probability(feats, actions)
+    assert p.min() < 0.01 and p.max() > 0.9  # the queries span the stop boundary
+    np.testing.assert_array_equal(loaded.stop_probability(feats, actions), p)
+
+
+def test_saved_and_loaded_csdm_predicts_the_same(fitted, queries, tmp_path):
+    """save_csdm then load_csdm: same inputs, mean, variance and stop probability."""
+    path = tracking.save_csdm(fitted, tmp_path / "csdm")
+    loaded = tracking.load_csdm(path)
+    _assert_same_predictions(loaded, fitted, queries)
+    mean = fitted.predict_x(queries)[0]
     # Saving again over an existing model replaces it.
     tracking.save_csdm(_fit(seed=9, n=20), path)
     assert not np.allclose(tracking.load_csdm(path).predict_x(queries)[0], mean, atol=1e-10)
@@ -195,7 +212,7 @@ def test_saved_and_loaded_csdm_predicts_the_same(fitted, queries, tmp_path):
 
 def test_registered_csdm_loads_back_by_name(fitted, queries, mlflow_store):
     """stage_run + log_csdm + register_csdm into a temporary SQLite store, then
-    load_csdm("models:/csdm-T@<alias>"): same input names, mean and variance (to 1e-10)."""
+    load_csdm("models:/csdm-T@<alias>"): same inputs, mean, variance and stop probability."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         with tracking.stage_run("test", "csdm-roundtrip", {"csdm": {"inputs": list(INPUTS)}}):
@@ -204,8 +221,4 @@ def test_registered_csdm_loads_back_by_name(fitted, queries, mlflow_store):
         loaded = tracking.load_csdm("models:/csdm-T@seed0-alpha3p0")
     assert version == 1
     assert (mlflow_store / "mlflow.db").is_file()
-    assert loaded.inputs == fitted.inputs
-    mean, var = fitted.predict_x(queries)
-    mean_l, var_l = loaded.predict_x(queries)
-    np.testing.assert_allclose(mean_l, mean, rtol=0, atol=1e-10)
-    np.testing.assert_allclose(var_l, var, rtol=0, atol=1e-10)
+    _assert_same_predictions(loaded, fitted, queries)

@@ -13,7 +13,7 @@ import pytest
 from pipeline.algorithms.episode import STEP_COLUMNS, run_episode
 from pipeline.algorithms.mbrl import DATA_COLUMNS, collect_initial, train_csdm, training_arrays
 from pipeline.algorithms.policies import MPCPolicy, RandomPolicy
-from pipeline.geometry import chamfer, overcuts, psi_s
+from pipeline.geometry import chamfer, overcuts, psi_s, removal_features
 from pipeline.models.deviation import TrueDeviation, ZeroDeviation
 from pipeline.planning.mpc import MPC
 from pipeline.planning.optimizers import CEM, RandomShooting, make_optimizer, uniform_sequences
@@ -190,20 +190,26 @@ def test_overcut_penalty_decides_against_a_better_looking_cut(workpiece, evaluat
 
 
 def test_plan_cost_is_the_documented_sum(workpiece, evaluator):
-    """cost = mean over the horizon of chamfer + 1000 overcut + eta variance, for a stub model
-    with a known variance; eta = alpha here (beta = 0)."""
+    """cost = mean over the horizon of chamfer + 1000 overcut + eta variance + 1000 p_stop, for
+    a stub model with a known variance and stop probability; eta = alpha here (beta = 0)."""
     initial, _ = workpiece
 
     class Stub:
         def predict(self, features, actions):
             return np.full(len(features), 0.3), (np.asarray(actions)[:, 0] / 25.0) ** 2
 
+        def stop_probability(self, features, actions):
+            return np.abs(np.asarray(actions)[:, 1]) / 1e5
+
     plan = make_mpc(evaluator, alpha=2.0).plan(initial, Stub(), np.random.default_rng(2))
     p = plan.predicted
     assert plan.eta == 2.0
-    expected = (p.chamfer + 1000.0 * p.overcut + 2.0 * p.variance).mean()
+    expected = (p.chamfer + 1000.0 * p.overcut + 2.0 * p.variance + 1000.0 * p.stop).mean()
     assert plan.cost == pytest.approx(float(expected), rel=1e-12)
-    np.testing.assert_allclose(p.deviation[p.features[..., 0] > 0], 0.3)
+    contact = p.features[..., 0] > 0
+    np.testing.assert_allclose(p.deviation[contact], 0.3)
+    np.testing.assert_allclose(p.stop[contact], np.abs(plan.sequence[:, 1])[contact[0]] / 1e5)
+    assert (p.stop[contact] > 0).any() and (p.stop[~contact] == 0).all()
 
 
 def test_mpc_same_seed_same_action_different_seed_different(workpiece, evaluator):
@@ -261,7 +267,7 @@ def test_nan_deviation_cost_is_invalid_through_the_mpc(workpiece, evaluator):
     invalid: counted in n_invalid and never chosen."""
     initial, _ = workpiece
 
-    class NanVariance:
+    class NanVariance(ZeroDeviation):
         def predict(self, features, actions):
             roll = np.asarray(actions)[:, 0]
             return np.zeros(len(roll)), np.where(roll > 0.0, np.nan, 0.01)
@@ -280,7 +286,7 @@ def test_nan_deviation_mean_never_wins(workpiece, evaluator):
     NaN (the model failed) must not win by looking like 'no cut': it is counted invalid."""
     _, target = workpiece
 
-    class NanMean:
+    class NanMean(ZeroDeviation):
         def predict(self, features, actions):
             roll = np.asarray(actions)[:, 0]
             return np.where(roll > 0.0, np.nan, 0.0), np.zeros(len(roll))
@@ -294,6 +300,38 @@ def test_nan_deviation_mean_never_wins(workpiece, evaluator):
     assert not ((plan.sequence[:, 0] > 0.0) & (chosen.features[0, :, 0] > 0)).any()
     assert np.isfinite(plan.cost)
     assert plan.n_invalid == nan_candidates.sum()
+
+
+class GeometricWithTrueStop(ZeroDeviation):
+    """The GCM's belief plus the simulator's true protective stop: only the stop penalty keeps
+    the planner from the deepest cut."""
+
+    def __init__(self) -> None:
+        self.model = ResistanceModel()
+
+    def stop_probability(self, features, actions):
+        return TrueDeviation(self.model).stop_probability(features, actions)
+
+
+@pytest.mark.parametrize("stop_penalty", [1000.0, 0.0], ids=["penalised", "off"])
+def test_stop_penalty_keeps_the_best_cut_below_the_force_limit(workpiece, stop_penalty):
+    """Flat planes z = 14.5..20 over the 20 mm box with its target at 15: the deepest safe one
+    (z = 15, V_geom 4.2 mm) trips the stop. With the penalty the cheapest plane is the deepest
+    one under the force limit; with it off, the deepest plane, which stops."""
+    initial, target = workpiece
+    z = np.linspace(14.5, 20.0, 45)
+    planes = np.c_[np.zeros((len(z), 2)), z]
+    dev = GeometricWithTrueStop()
+    stops = dev.model.physics(removal_features(initial, planes), planes).protective_stop
+    ev = RolloutEvaluator(target, backend="fast", stop_penalty=stop_penalty)
+    rollout = ev.evaluate(initial, planes[:, None, :], dev, 0.0)
+    safe = ~rollout.overcut[:, 0]
+    best = int(np.argmin(rollout.costs))
+    np.testing.assert_array_equal(rollout.stop[:, 0], stops.astype(float))
+    if stop_penalty:
+        assert not stops[best] and z[best] == z[safe & ~stops].min()
+    else:
+        assert stops[best] and z[best] == z[safe].min()
 
 
 # -- policies, episodes and MBRL ------------------------------------------------------------
@@ -430,3 +468,25 @@ def test_train_csdm_excludes_protective_stop_rows():
     np.testing.assert_array_equal(m_stop, m_clean)
     np.testing.assert_array_equal(v_stop, v_clean)
     assert np.abs(unflagged.predict_x(x_query)[0] - m_clean).max() > 1.0
+
+
+def test_train_csdm_learns_the_stop_from_the_stopped_rows():
+    """The stop model sees every row: stops at V_geom > 3 give P(stop) below 1 % at V = 1.5 and
+    above 99 % at V = 4, at any roll; without stopped rows it knows no stop; stop_c=None, none."""
+    data = _dataset(False).iloc[:30].copy()
+    data["protective_stop"] = data["V_geom"] > 3.0
+    inputs = ("V_geom", "roll")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        csdm = train_csdm(data, inputs, 0, np.random.default_rng(0), stop_c=100.0)
+        never = train_csdm(_dataset(None), inputs, 0, np.random.default_rng(0))
+        off = train_csdm(data, inputs, 0, np.random.default_rng(0), stop_c=None)
+    assert data["protective_stop"].sum() >= 3
+    roll = np.array([-20.0, 0.0, 20.0])
+    low = csdm.stop_probability(np.c_[np.full(3, 1.5), np.zeros((3, 3))], np.c_[roll, np.zeros((3, 2))])
+    high = csdm.stop_probability(np.c_[np.full(3, 4.0), np.zeros((3, 3))], np.c_[roll, np.zeros((3, 2))])
+    assert low.max() < 0.01 and high.min() > 0.99
+    feats, acts = np.c_[np.linspace(0, 4, 9), np.zeros((9, 3))], np.zeros((9, 3))
+    np.testing.assert_array_equal(never.stop_probability(feats, acts), 0.0)
+    assert off.stop is None
+    np.testing.assert_array_equal(off.stop_probability(feats, acts), 0.0)

@@ -21,6 +21,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.models.csdm import CSDM
+from pipeline.models.stop import StopModel
 
 SKOPS_TRUSTED_TYPES = [
     "sklearn.gaussian_process.kernels.ConstantKernel",
@@ -153,6 +154,11 @@ def _signature(csdm: CSDM) -> Any:
     return infer_signature(example, csdm.gps[0].predict(example.to_numpy()))
 
 
+def _metadata(csdm: CSDM) -> dict[str, Any] | None:
+    """The stop model rides in the MLmodel file's metadata (a handful of numbers)."""
+    return None if csdm.stop is None else {"stop_model": csdm.stop.to_dict()}
+
+
 def save_csdm(csdm: CSDM, path: str | Path) -> Path:
     """Save a one-output CSDM in MLflow's model format (sklearn flavour) at ``path``.
 
@@ -178,6 +184,7 @@ def save_csdm(csdm: CSDM, path: str | Path) -> Path:
                 serialization_format="skops",
                 skops_trusted_types=SKOPS_TRUSTED_TYPES,
                 pip_requirements=_requirements(),
+                metadata=_metadata(csdm),
             )
         if dest.exists():
             shutil.rmtree(dest)
@@ -201,6 +208,7 @@ def log_csdm(csdm: CSDM, name: str, step: int = 0) -> str:
             serialization_format="skops",
             skops_trusted_types=SKOPS_TRUSTED_TYPES,
             pip_requirements=_requirements(),
+            metadata=_metadata(csdm),
             step=step,
         )
     return str(info.model_uri)
@@ -218,7 +226,8 @@ def register_csdm(model_uri: str, name: str, alias: str) -> int:
 def load_csdm(uri_or_path: str | Path) -> CSDM:
     """Load a CSDM from a local MLflow model directory or a ``models:/`` URI.
 
-    The input column names come from the model's signature.
+    The input column names come from the model's signature, the stop model (if any) from
+    its metadata.
     """
     import mlflow.sklearn
     from mlflow.models import get_model_info
@@ -229,4 +238,5 @@ def load_csdm(uri_or_path: str | Path) -> CSDM:
     info = get_model_info(uri)
     inputs = info.signature.inputs.input_names()
     pipeline = mlflow.sklearn.load_model(uri)
-    return CSDM.from_pipelines(inputs, [pipeline])
+    stop = (info.metadata or {}).get("stop_model")
+    return CSDM.from_pipelines(inputs, [pipeline], None if stop is None else StopModel.from_dict(stop))

@@ -6,8 +6,9 @@
    append every executed step to the data set, and re-train the CSDM after the episode.
 
 Steps interrupted by the protective stop are kept in the data set (they are part of what
-happened) but excluded from training. This module knows no files and no MLflow: progress and
-logging reach the caller through callbacks.
+happened) but excluded from the GP's training, as in the paper; the stop model beside it
+(:mod:`pipeline.models.stop`, ours) learns from all steps where the stop lies. This module
+knows no files and no MLflow: progress and logging reach the caller through callbacks.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from pipeline.algorithms.episode import STEP_COLUMNS, Episode, run_episode, step
 from pipeline.algorithms.policies import MPCPolicy
 from pipeline.geometry import overcuts, removal_features
 from pipeline.models.csdm import CSDM
+from pipeline.models.stop import StopModel
 from pipeline.planning.mpc import MPC
 from pipeline.sim.simulator import GrindingSimulator
 from pipeline.types import FloatArray
@@ -37,10 +39,21 @@ def training_arrays(data: pd.DataFrame, inputs: Sequence[str]) -> tuple[FloatArr
     return usable[list(inputs)].to_numpy(dtype=np.float64), usable["dz"].to_numpy(dtype=np.float64)
 
 
-def train_csdm(data: pd.DataFrame, inputs: Sequence[str], n_restarts: int, rng: np.random.Generator) -> CSDM:
-    """Fit a CSDM on a data set (protective-stop steps excluded)."""
+def train_csdm(
+    data: pd.DataFrame,
+    inputs: Sequence[str],
+    n_restarts: int,
+    rng: np.random.Generator,
+    stop_c: float | None = 10.0,
+) -> CSDM:
+    """Fit a CSDM on a data set: the GP on the steps the protective stop did not interrupt,
+    the stop model (inverse L2 strength ``stop_c``; None: no stop model) on all of them."""
     x, y = training_arrays(data, inputs)
-    return CSDM(inputs, n_restarts).fit(x, y, rng)
+    stop = None
+    if stop_c is not None:
+        stopped = data["protective_stop"].astype(bool).to_numpy()
+        stop = StopModel.fit(data[list(inputs)].to_numpy(dtype=np.float64), stopped, inputs, stop_c)
+    return CSDM(inputs, n_restarts, stop).fit(x, y, rng)
 
 
 def collect_initial(
@@ -110,8 +123,10 @@ def run_mbrl(
     rng: np.random.Generator,
     on_episode: Callable[[EpisodeOutcome], None] | None = None,
     on_step: Callable[[int, int], None] | None = None,
+    stop_c: float | None = 10.0,
 ) -> list[EpisodeOutcome]:
-    """Algorithm 1, lines 12-24: episodes of MPC with the CSAM, re-training after each.
+    """Algorithm 1, lines 12-24: episodes of MPC with the CSAM, re-training after each
+    (``stop_c``: the stop model's regularisation, as in :func:`train_csdm`).
 
     ``rng`` is split into one generator for training and one for planning, so that
     the sequence of planning draws does not depend on how many the GP optimiser used.
@@ -120,7 +135,7 @@ def run_mbrl(
         np.random.default_rng(s) for s in np.random.SeedSequence(int(rng.integers(2**63))).spawn(2)
     )
     data = initial_data.copy()
-    csdm = train_csdm(data, inputs, n_restarts, train_rng)
+    csdm = train_csdm(data, inputs, n_restarts, train_rng, stop_c)
     outcomes = []
     for episode in range(1, n_episodes + 1):
         policy = MPCPolicy("Proposed", mpc, csdm)
@@ -131,7 +146,7 @@ def run_mbrl(
         steps_df = result.steps.copy()
         steps_df.insert(0, "episode", episode)
         data = pd.concat([data, steps_df], ignore_index=True)
-        csdm = train_csdm(data, inputs, n_restarts, train_rng)
+        csdm = train_csdm(data, inputs, n_restarts, train_rng, stop_c)
         outcome = EpisodeOutcome(episode, result, csdm, data)
         outcomes.append(outcome)
         if on_episode is not None:

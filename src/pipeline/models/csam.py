@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline.geometry import psi_s, removal_features
-from pipeline.models.deviation import DeviationModel, predict_deviation
+from pipeline.models.deviation import DeviationModel, DeviationPrediction, predict_deviation
 from pipeline.types import ActionSequences, Cloud, FloatArray
 
 
@@ -29,6 +29,8 @@ class CSAMPrediction:
     """``(K, H)`` predicted ``dz``, mm."""
     variance: FloatArray
     """``(K, H)`` predictive variance of ``dz``, mm^2."""
+    stop: FloatArray
+    """``(K, H)`` probability that the step trips the protective stop."""
 
 
 class CSAM:
@@ -37,9 +39,7 @@ class CSAM:
     def __init__(self, deviation: DeviationModel) -> None:
         self.deviation = deviation
 
-    def step(
-        self, states: Cloud, actions: FloatArray
-    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    def step(self, states: Cloud, actions: FloatArray) -> tuple[FloatArray, FloatArray, DeviationPrediction]:
         """One transition for K planes.
 
         Parameters
@@ -49,30 +49,30 @@ class CSAM:
 
         Returns
         -------
-        next_states : (K, D, 3); features : (K, 4); dz : (K,); variance : (K,)
+        next_states : (K, D, 3); features : (K, 4); the deviation model's prediction, (K,) each
         """
         a = np.atleast_2d(np.asarray(actions, dtype=np.float64))
         feats = np.atleast_2d(removal_features(states, a))
-        dz, var = predict_deviation(self.deviation, feats, a)
+        pred = predict_deviation(self.deviation, feats, a)
         cut = a.copy()
-        cut[:, 2] += dz
-        return np.asarray(psi_s(states, cut)), feats, dz, var
+        cut[:, 2] += pred.mean
+        return np.asarray(psi_s(states, cut)), feats, pred
 
     def predict_sequences(self, state: Cloud, sequences: ActionSequences) -> CSAMPrediction:
         """Roll ``(K, H, 3)`` action sequences from one ``(D, 3)`` state."""
         seq = np.asarray(sequences, dtype=np.float64)
         horizon = seq.shape[1]
         current: FloatArray = np.asarray(state, dtype=np.float64)
-        states, feats, dzs, variances = [], [], [], []
+        states, feats, preds = [], [], []
         for tau in range(horizon):
-            current, f, dz, var = self.step(current, seq[:, tau])
+            current, f, pred = self.step(current, seq[:, tau])
             states.append(current)
             feats.append(f)
-            dzs.append(dz)
-            variances.append(var)
+            preds.append(pred)
         return CSAMPrediction(
             states=np.stack(states, axis=1),
             features=np.stack(feats, axis=1),
-            deviation=np.stack(dzs, axis=1),
-            variance=np.stack(variances, axis=1),
+            deviation=np.stack([p.mean for p in preds], axis=1),
+            variance=np.stack([p.variance for p in preds], axis=1),
+            stop=np.stack([p.stop for p in preds], axis=1),
         )

@@ -5,6 +5,10 @@ One scikit-learn ``GaussianProcessRegressor`` per output dimension, each behind 
 ``C * RBF(ARD length scales) + White`` (the paper's ARD squared exponential plus a noise
 term). Its inputs are named columns chosen in params.yaml: ``[V_geom, roll]`` in simulation,
 ``[V_geom, w, h, d, roll, pitch]`` on the real robot (any of :data:`INPUT_COLUMNS`).
+
+Beside the GP, a CSDM may hold a :class:`~pipeline.models.stop.StopModel` learned on the same
+inputs, stopped steps included: the probability that a cut trips the protective stop, which
+the GP (trained without those steps, as in the paper) cannot know.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from sklearn.pipeline import Pipeline, make_pipeline
 from sklearn.preprocessing import StandardScaler
 
 from pipeline.geometry.gcm import FEATURE_NAMES
+from pipeline.models.stop import StopModel
 from pipeline.types import FloatArray
 
 ACTION_NAMES = ("roll", "pitch", "z")
@@ -68,20 +73,26 @@ class CSDM:
     ----------
     inputs : names of the input columns (:data:`INPUT_COLUMNS`)
     n_restarts : restarts of the marginal-likelihood optimiser per fit
+    stop : the protective-stop model on the same inputs (None: the CSDM knows of no stop)
     """
 
-    def __init__(self, inputs: Sequence[str], n_restarts: int = 2) -> None:
+    def __init__(self, inputs: Sequence[str], n_restarts: int = 2, stop: StopModel | None = None) -> None:
         unknown = [name for name in inputs if name not in INPUT_COLUMNS]
         if unknown or not inputs:
             raise ValueError(f"CSDM inputs must be a non-empty subset of {INPUT_COLUMNS}, got {list(inputs)}")
         self.inputs = tuple(inputs)
         self.n_restarts = int(n_restarts)
+        if stop is not None and stop.inputs != self.inputs:
+            raise ValueError(f"the stop model's inputs {stop.inputs} differ from the CSDM's {self.inputs}")
+        self.stop = stop
         self.gps: list[Pipeline] = []
 
     @classmethod
-    def from_pipelines(cls, inputs: Sequence[str], pipelines: Sequence[Pipeline]) -> CSDM:
+    def from_pipelines(
+        cls, inputs: Sequence[str], pipelines: Sequence[Pipeline], stop: StopModel | None = None
+    ) -> CSDM:
         """Wrap already fitted pipelines (one per output), e.g. loaded from MLflow."""
-        model = cls(inputs)
+        model = cls(inputs, stop=stop)
         model.gps = list(pipelines)
         return model
 
@@ -134,6 +145,12 @@ class CSDM:
         """
         mean, var = self.predict_x(model_inputs(features, actions, self.inputs))
         return mean[:, 0], var.mean(axis=1)
+
+    def stop_probability(self, features: FloatArray, actions: FloatArray) -> FloatArray:
+        """``P(protective stop)`` ``(K,)`` of the commanded planes (0 without a stop model)."""
+        if self.stop is None:
+            return np.zeros(np.atleast_2d(features).shape[0])
+        return self.stop.probability(model_inputs(features, actions, self.inputs))
 
     def describe(self) -> dict[str, str]:
         """Fitted kernels, one per output, as text (for logs)."""

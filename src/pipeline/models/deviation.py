@@ -1,7 +1,8 @@
 """Deviation models: what a planner believes the cut plane's deviation ``dz`` will be.
 
-Every model has the same small face, ``predict(features, actions) -> (mean, variance)``, so
-the planner and the CSAM never know which one they hold (mbrl-lib's small-face rule). The
+Every model has the same small face, ``predict(features, actions) -> (mean, variance)`` and
+``stop_probability(features, actions)``, so the planner and the CSAM never know which one
+they hold (mbrl-lib's small-face rule). The
 CSDM (:mod:`pipeline.models.csdm`) learns it; :class:`ZeroDeviation` is the Geometric method's
 belief (the GCM alone); :class:`TrueDeviation` is Proposed-GT's, the simulator's own noise-free
 model.
@@ -9,7 +10,7 @@ model.
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -41,6 +42,10 @@ class DeviationModel(Protocol):
         """
         ...
 
+    def stop_probability(self, features: FloatArray, actions: FloatArray) -> FloatArray:
+        """Probability ``(K,)`` that the commanded planes trip the protective stop (same inputs)."""
+        ...
+
 
 class ZeroDeviation:
     """The Geometric method's belief: the plane cut is the plane commanded."""
@@ -48,6 +53,10 @@ class ZeroDeviation:
     def predict(self, features: FloatArray, actions: FloatArray) -> tuple[FloatArray, FloatArray]:
         k = np.asarray(features).shape[0]
         return np.zeros(k), np.zeros(k)
+
+    def stop_probability(self, features: FloatArray, actions: FloatArray) -> FloatArray:
+        """The GCM knows no forces, so no stop."""
+        return np.zeros(np.asarray(features).shape[0])
 
 
 class TrueDeviation:
@@ -60,14 +69,33 @@ class TrueDeviation:
         mean = self.model.mean_deviation(features, actions)
         return np.asarray(mean, dtype=np.float64), np.zeros_like(mean, dtype=np.float64)
 
+    def stop_probability(self, features: FloatArray, actions: FloatArray) -> FloatArray:
+        """1 where the true force exceeds the limit, else 0."""
+        return np.asarray(self.model.physics(features, actions).protective_stop, dtype=np.float64)
+
+
+class DeviationPrediction(NamedTuple):
+    """What a deviation model says of K commanded planes, each ``(K,)``."""
+
+    mean: FloatArray
+    """``dz``, mm."""
+    variance: FloatArray
+    """Predictive variance of ``dz``, mm^2."""
+    stop: FloatArray
+    """Probability of a protective stop."""
+
 
 def predict_deviation(
     deviation: DeviationModel, features: FloatArray, actions: FloatArray
-) -> tuple[FloatArray, FloatArray]:
-    """The CSDM term of the CSAM: ``(dz, variance)`` ``(K,)``, both 0 where nothing is removed.
+) -> DeviationPrediction:
+    """The CSDM term of the CSAM: ``dz``, its variance and the stop probability, all 0 where
+    nothing is removed.
 
     A plane that removes nothing touches nothing, so no force pushes it anywhere.
     """
     mean, var = deviation.predict(features, actions)
+    stop = deviation.stop_probability(features, actions)
     contact = np.asarray(features)[:, 0] > 0.0
-    return np.where(contact, mean, 0.0), np.where(contact, var, 0.0)
+    return DeviationPrediction(
+        np.where(contact, mean, 0.0), np.where(contact, var, 0.0), np.where(contact, stop, 0.0)
+    )

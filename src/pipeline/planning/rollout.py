@@ -5,10 +5,13 @@ the removal features of the commanded plane on the predicted cloud, asks the dev
 for ``dz`` and its variance, cuts the plane actually predicted (``z + dz``) and scores the
 result:
 
-``C = mean_tau [ d_CD(s_hat_tau, target) + penalty * overcut_tau + eta * var_tau ]``
+``C = mean_tau [ d_CD(s_hat_tau, target) + penalty * overcut_tau + eta * var_tau
++ stop_penalty * p_stop_tau ]``
 
-where ``overcut_tau`` says the predicted plane has a target point on its removed side. A plane
-that removes nothing touches nothing: its deviation and variance are 0.
+where ``overcut_tau`` says the predicted plane has a target point on its removed side and
+``p_stop_tau`` is the deviation model's probability of a protective stop (ours, past the
+paper: :mod:`pipeline.models.stop`; 0 for a model that knows no stop). A plane that removes
+nothing touches nothing: its deviation, variance and stop probability are 0.
 
 Two implementations share this contract. :class:`RolloutEvaluator` with ``backend="fast"``
 runs compiled, incremental, exact kernels on the CPU (:mod:`pipeline.geometry.kernels`);
@@ -84,6 +87,8 @@ class Rollout:
     """``(K, H)`` predicted deviation ``dz``, mm."""
     features: FloatArray
     """``(K, H, 4)`` removal features of the commanded planes."""
+    stop: FloatArray
+    """``(K, H)`` predicted probability of a protective stop."""
 
 
 def _check_sequences(sequences: ActionSequences) -> FloatArray:
@@ -93,22 +98,33 @@ def _check_sequences(sequences: ActionSequences) -> FloatArray:
     return seq
 
 
+@dataclass(frozen=True)
+class Penalties:
+    """The constraint terms of the cost, each added per step."""
+
+    overcut: float = 1000.0
+    """Cost of a step whose predicted plane cuts the target (paper: 1000)."""
+    stop: float = 1000.0
+    """Cost of a step per unit of predicted protective-stop probability."""
+
+
 def _assemble(
     chamfer: FloatArray,
     overcut: FloatArray,
     variance: FloatArray,
     deviation: FloatArray,
     features: FloatArray,
+    stop: FloatArray,
     eta: float,
-    penalty: float,
+    penalties: Penalties,
 ) -> Rollout:
-    costs = (chamfer + penalty * overcut + eta * variance).mean(axis=1)
+    costs = (chamfer + penalties.overcut * overcut + eta * variance + penalties.stop * stop).mean(axis=1)
     # A NaN deviation makes the plane n.p = z + NaN, which the geometry reads as "cuts
     # nothing": a finite, harmless-looking cost. The sequence is broken, so its cost is NaN
     # (the optimizers rank NaN last and count it).
-    broken = ~(np.isfinite(deviation) & np.isfinite(variance)).all(axis=1)
+    broken = ~(np.isfinite(deviation) & np.isfinite(variance) & np.isfinite(stop)).all(axis=1)
     costs = np.where(broken, np.nan, costs)
-    return Rollout(costs, chamfer, overcut.astype(bool), variance, deviation, features)
+    return Rollout(costs, chamfer, overcut.astype(bool), variance, deviation, features, stop)
 
 
 def _median_spacing(points: FloatArray) -> float:
@@ -147,6 +163,8 @@ class RolloutEvaluator:
         Target cloud.
     overcut_penalty : float
         Cost added at a step whose predicted plane over-cuts (paper: 1000).
+    stop_penalty : float
+        Cost added at a step per unit of predicted protective-stop probability.
     backend : {"auto", "fast", "torch"}
     device : torch device for the torch backend (default: CUDA when available, else CPU).
     """
@@ -157,11 +175,12 @@ class RolloutEvaluator:
         overcut_penalty: float = 1000.0,
         backend: str = "auto",
         device: str | None = None,
+        stop_penalty: float = 1000.0,
     ) -> None:
         if backend not in ("auto", "fast", "torch"):
             raise ValueError(f"backend must be auto, fast or torch, got {backend!r}")
         self.target = np.ascontiguousarray(target, dtype=np.float64)
-        self.overcut_penalty = float(overcut_penalty)
+        self.penalties = Penalties(float(overcut_penalty), float(stop_penalty))
         cuda = torch.cuda.is_available()
         self.device = torch.device(device or ("cuda" if cuda else "cpu"))
         self.backend = ("torch" if self.device.type == "cuda" else "fast") if backend == "auto" else backend
@@ -234,9 +253,10 @@ class RolloutEvaluator:
         overcut = np.empty((k_count, horizon))
         variance = np.empty((k_count, horizon))
         dzs = np.empty((k_count, horizon))
+        stops = np.empty((k_count, horizon))
         feats = np.empty((k_count, horizon, 4))
         if k_count == 0 or horizon == 0:
-            return _assemble(chamfer, overcut, variance, dzs, feats, eta, self.overcut_penalty)
+            return _assemble(chamfer, overcut, variance, dzs, feats, stops, eta, self.penalties)
         commanded = np.ascontiguousarray(seq[:, :, 2].T)  # (H, K)
         tol = max(tg.tol, kernels.tolerance(max(scale, _finite_max_abs(commanded))))
         workers = kernels.workers(k_count)
@@ -244,7 +264,8 @@ class RolloutEvaluator:
         feats[:, 0] = kernels.state_features(st, first, commanded[0], tol, workers)
         for tau in range(horizon):
             actions = np.ascontiguousarray(seq[:, tau])
-            dzs[:, tau], variance[:, tau] = predict_deviation(deviation, feats[:, tau], actions)
+            pred = predict_deviation(deviation, feats[:, tau], actions)
+            dzs[:, tau], variance[:, tau], stops[:, tau] = pred
             normals = np.ascontiguousarray(frames[:, tau, 2])
             offsets = actions[:, 2] + dzs[:, tau]
             last = tau + 1 == horizon
@@ -256,7 +277,7 @@ class RolloutEvaluator:
             )
             if not last:
                 feats[:, tau + 1] = f
-        return _assemble(chamfer, overcut, variance, dzs, feats, eta, self.overcut_penalty)
+        return _assemble(chamfer, overcut, variance, dzs, feats, stops, eta, self.penalties)
 
     # -- the brute-force reference (torch; the GPU path) ----------------------------------
 
@@ -286,6 +307,7 @@ class RolloutEvaluator:
         overcut = np.empty((k_count, horizon))
         variance = np.empty((k_count, horizon))
         dzs = np.empty((k_count, horizon))
+        stops = np.empty((k_count, horizon))
         feats = np.empty((k_count, horizon, 4))
         for tau in range(horizon):
             actions = seq[:, tau]
@@ -310,7 +332,7 @@ class RolloutEvaluator:
             depth = torch.where(removed, height, 0.0).amax(dim=1)
             f = torch.stack([v_geom, ext[0], ext[1], depth], dim=1).cpu().numpy()
             feats[:, tau] = f
-            dzs[:, tau], variance[:, tau] = predict_deviation(deviation, f, actions)
+            dzs[:, tau], variance[:, tau], stops[:, tau] = predict_deviation(deviation, f, actions)
             normals = frames[:, 2]
             cut = offsets + torch.as_tensor(dzs[:, tau], device=dev)
             s = torch.einsum("kdj,kj->kd", clouds, normals) - cut[:, None]
@@ -324,4 +346,4 @@ class RolloutEvaluator:
                 forward = dist.amin(dim=2).square().mean(dim=1)
                 backward = dist.amin(dim=1).square().mean(dim=1)
                 chamfer[k0 : k0 + chunk, tau] = (forward + backward).cpu().numpy()
-        return _assemble(chamfer, overcut, variance, dzs, feats, eta, self.overcut_penalty)
+        return _assemble(chamfer, overcut, variance, dzs, feats, stops, eta, self.penalties)

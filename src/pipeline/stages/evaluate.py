@@ -29,7 +29,6 @@ from pipeline.io.atomic import atomic_path, write_json_atomic
 from pipeline.io.clouds import write_cloud
 from pipeline.models.csdm import CSDM
 from pipeline.models.deviation import TrueDeviation, ZeroDeviation
-from pipeline.planning.rollout import RolloutEvaluator
 from pipeline.sim.resistance import ResistanceModel
 from pipeline.stages.common import TIMING_HELP, console, fail_cleanly, progress, records_time
 from pipeline.stages.mbrl import MBRLConfig
@@ -37,6 +36,7 @@ from pipeline.stages.shared import (
     MPCConfig,
     PreparedObject,
     load_prepared,
+    make_evaluator,
     make_mpc,
     make_simulator,
     run_tag,
@@ -133,7 +133,7 @@ def build_policies(
     alpha: float,
 ) -> dict[str, list[Policy]]:
     """One policy per run and method; they share one cost evaluator (the target is the same)."""
-    evaluator = RolloutEvaluator(obj.target, mpc_cfg.overcut_penalty, mpc_cfg.backend)
+    evaluator = make_evaluator(mpc_cfg, obj)
     own = make_mpc(mpc_cfg, obj, alpha, obj.initial_error, evaluator)
     policies: dict[str, list[Policy]] = {}
     for m in methods:

@@ -132,7 +132,7 @@ def command(
         outcomes = run_mbrl(
             initial, sim, mpc, csdm_cfg.inputs, cfg.n_episodes, cfg.steps, csdm_cfg.n_restarts, loop_rng,
             on_episode=on_episode,
-            on_step=lambda e, t: bar.update(task, completed=(e - 1) * cfg.steps + t),
+            on_step=lambda e, t: bar.update(task, completed=(e - 1) * cfg.steps + t), stop_c=csdm_cfg.stop_c,
         )  # fmt: skip
         final = outcomes[-1]
         final.data.to_parquet(tmp / "data.parquet", index=False)

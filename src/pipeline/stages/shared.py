@@ -38,6 +38,8 @@ class MPCConfig:
     """H: planning horizon."""
     overcut_penalty: float = 1000.0
     """Cost of a step whose predicted plane cuts the target."""
+    stop_penalty: float = 1000.0
+    """Cost of a step per unit of predicted protective-stop probability (ours; 0 turns it off)."""
     beta: float = 0.0
     """Variance reduction factor of eta (paper, eq. 7)."""
     cem_iterations: int = 4
@@ -55,6 +57,7 @@ class MPCConfig:
         check_range("mpc.n_samples", self.n_samples, 2, 1_000_000)
         check_range("mpc.horizon", self.horizon, 1, 100)
         check_range("mpc.overcut_penalty", self.overcut_penalty, 0.0)
+        check_range("mpc.stop_penalty", self.stop_penalty, 0.0)
         check_range("mpc.cem_iterations", self.cem_iterations, 1, 100)
         check_range("mpc.cem_elite_frac", self.cem_elite_frac, 1e-6, 1.0)
 
@@ -67,6 +70,9 @@ class CSDMConfig:
     """Input columns: simulation ``[V_geom, roll]``; real robot ``[V_geom, w, h, d, roll, pitch]``."""
     n_restarts: int = 1
     """Restarts of the GP marginal-likelihood optimiser per fit."""
+    stop_c: float = 10.0
+    """Inverse L2 strength of the logistic protective-stop model (larger: a sharper boundary
+    from fewer stops)."""
 
     def validate(self) -> None:
         bad = [name for name in self.inputs if name not in INPUT_COLUMNS]
@@ -75,6 +81,7 @@ class CSDMConfig:
                 f"csdm.inputs must name columns of {list(INPUT_COLUMNS)}, got {list(self.inputs)}"
             )
         check_range("csdm.n_restarts", self.n_restarts, 0, 50)
+        check_range("csdm.stop_c", self.stop_c, 1e-6, 1e6)
 
 
 @dataclass(frozen=True)
@@ -116,6 +123,11 @@ def make_simulator(
     return GrindingSimulator(obj.initial, obj.target, model, rng)
 
 
+def make_evaluator(cfg: MPCConfig, obj: PreparedObject) -> RolloutEvaluator:
+    """The cost of the MPC for an object's target."""
+    return RolloutEvaluator(obj.target, cfg.overcut_penalty, cfg.backend, stop_penalty=cfg.stop_penalty)
+
+
 def make_mpc(
     cfg: MPCConfig,
     obj: PreparedObject,
@@ -125,7 +137,7 @@ def make_mpc(
 ) -> MPC:
     """The MPC for an object; ``reference_error`` is d_CD(s_L_init, s_L_target) of the CSDM's shape."""
     optimizer = make_optimizer(cfg.optimizer, cfg.n_samples, cfg.cem_iterations, cfg.cem_elite_frac)
-    ev = evaluator or RolloutEvaluator(obj.target, cfg.overcut_penalty, cfg.backend)
+    ev = evaluator or make_evaluator(cfg, obj)
     return MPC(ev, optimizer, obj.lower, obj.upper, cfg.horizon, alpha, cfg.beta, reference_error)
 
 
