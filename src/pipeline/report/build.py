@@ -293,6 +293,16 @@ def _summary(inputs: ReportInputs, comparison: pd.DataFrame) -> list[Item]:
         + (f" and {unknown} cannot be evaluated" if unknown else "")
         + " in this run (see Against the paper).",
     ]
+    stop_penalty = (inputs.params.get("mpc") or {}).get("stop_penalty")
+    if stop_penalty:
+        lines.append(
+            f"Past the paper: the MPC cost adds {float(stop_penalty):g} × the predicted probability of a "
+            "protective stop per step (mpc.stop_penalty; 0 gives the paper's cost). Proposed learns that "
+            "probability beside its CSDM from the same data, stopped steps included; Proposed-GT knows the "
+            "true force limit; Geometric knows none."
+        )
+    elif stop_penalty is not None:
+        lines.append("The MPC cost is the paper's (mpc.stop_penalty = 0: no protective-stop term).")
     if failed:
         bad = comparison[comparison["verdict"] == tables.FAILS]
         lines.append("Not holding: " + "; ".join(f"{r.section}: {r.claim}" for r in bad.itertuples()) + ".")
