@@ -9,6 +9,8 @@ import pytest
 from scipy.spatial import cKDTree
 
 from pipeline.geometry import kernels
+from pipeline.geometry.kernels.common import claim_chunk
+from pipeline.geometry.kernels.lists import _f32_below
 from pipeline.models.deviation import TrueDeviation, ZeroDeviation
 from pipeline.planning import rollout
 from pipeline.planning.optimizers import uniform_sequences
@@ -157,7 +159,7 @@ def test_float32_bounds_round_down():
         [[0.0, 1e-40, 1e-30, 1.0, 1e38, 1e300], np.random.default_rng(5).exponential(3.0, 10000)]
     )
     for x in xs:
-        assert float(kernels._f32_below(x)) <= x
+        assert float(_f32_below(x)) <= x
 
 
 @nb.njit
@@ -165,7 +167,7 @@ def _claims(n):
     counter = np.zeros(1, dtype=np.int64)
     out = np.empty(n, dtype=np.int64)
     for i in range(n):
-        out[i] = kernels._claim(counter)
+        out[i] = claim_chunk(counter)
     return out, counter[0]
 
 
