@@ -48,6 +48,7 @@ def _method_metrics(method: str) -> dict[str, Any]:
         "steps_to_reference_std": 0.5,
         "reached_reference": 0 if STEPS[method] > T else RUNS,
         "p_value_vs_proposed": None if base else 0.001,
+        "p_value_wilcoxon_vs_proposed": None if base else 0.03125,
         "p_value_steps_vs_proposed": None if base else 0.02,
         "t1_prediction_error_rate_pct_mean": t1_rate,
         "t1_prediction_error_rate_pct_std": None if t1_rate is None else 1.0,

@@ -54,7 +54,21 @@ def _paired_p(a: np.ndarray, b: np.ndarray) -> float | None:
     ok = np.isfinite(a) & np.isfinite(b)
     if ok.sum() < 2 or np.allclose(a[ok], b[ok]):
         return None
+    d = a[ok] - b[ok]
+    if np.ptp(d) <= 1e-12 * np.abs(d).max():
+        return 0.0  # one constant, non-zero difference: t is infinite
     p = float(stats.ttest_rel(a[ok], b[ok]).pvalue)
+    return p if np.isfinite(p) else None
+
+
+def _wilcoxon_p(a: np.ndarray, b: np.ndarray) -> float | None:
+    """Two-sided Wilcoxon signed-rank p-value of paired samples (exact for small n): robust
+    where the paired t-test is not, e.g. when some runs of a method are stuck and others not."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    ok = np.isfinite(a) & np.isfinite(b)
+    if ok.sum() < 2 or np.allclose(a[ok], b[ok]):
+        return None
+    p = float(stats.wilcoxon(a[ok], b[ok]).pvalue)
     return p if np.isfinite(p) else None
 
 
@@ -89,7 +103,8 @@ def summarize(
     Returns ``(metrics, curves, steps)``. ``metrics[method]`` holds
     ``final_shape_error_mean/std``, ``steps_to_reference_mean/std`` (T + 1 counts a run that
     never reached the line), ``reached_reference``, ``p_value_vs_proposed`` (final shape
-    error, paired), ``p_value_steps_vs_proposed``, ``t1_prediction_error_rate_pct_mean/std``,
+    error, paired t-test), ``p_value_wilcoxon_vs_proposed`` (the same pairs, signed-rank),
+    ``p_value_steps_vs_proposed``, ``t1_prediction_error_rate_pct_mean/std``,
     ``t1_deviation_mm_mean/std`` with their paired p-values, and ``data_steps``.
     ``reference_line`` defaults to ``(1 + margin)`` times Proposed-GT's mean final error.
     """
@@ -118,6 +133,9 @@ def summarize(
             "steps_to_reference_std": _std(v["steps"]),
             "reached_reference": int((v["steps"] <= errors[m].shape[1] - 1).sum()),
             "p_value_vs_proposed": None if against is None else _paired_p(v["final"], against["final"]),
+            "p_value_wilcoxon_vs_proposed": None
+            if against is None
+            else _wilcoxon_p(v["final"], against["final"]),
             "p_value_steps_vs_proposed": None if against is None else _paired_p(v["steps"], against["steps"]),
             "t1_prediction_error_rate_pct_mean": _mean(v["t1_rate"]),
             "t1_prediction_error_rate_pct_std": _std(v["t1_rate"]),

@@ -130,6 +130,7 @@ def final_error_table(metrics: Mapping[str, Metrics], runs: Mapping[str, pd.Data
                         _get(m, method, "final_shape_error_mean"), _get(m, method, "final_shape_error_std")
                     ),
                     "p vs Proposed (paired)": fmt_p(_get(m, method, "p_value_vs_proposed")),
+                    "Wilcoxon p": fmt_p(_get(m, method, "p_value_wilcoxon_vs_proposed")),
                     "protective stops per run": _run_counts(runs.get(obj), method, "protective_stop"),
                     "over-cuts per run": _run_counts(runs.get(obj), method, "overcut"),
                     "training steps": fmt(_get(m, method, "data_steps")),

@@ -254,14 +254,15 @@ def print_summary(metrics: dict[str, Any]) -> None:
     for m, v in metrics.items():
         if not isinstance(v, dict):
             continue
-        p = v["p_value_vs_proposed"]
+        p, w = v["p_value_vs_proposed"], v["p_value_wilcoxon_vs_proposed"]
         rate = v["t1_prediction_error_rate_pct_mean"]
         console.print(
             f"  {m:12s} final {v['final_shape_error_mean']:.4f} ± {v['final_shape_error_std'] or 0:.4f}"
             f"  steps-to-ref {v['steps_to_reference_mean']:.1f}"
-            f"  p={'—' if p is None else f'{p:.2g}'}"
+            f"  p={'—' if p is None else f'{p:.2g}'} (Wilcoxon {'—' if w is None else f'{w:.2g}'})"
             f"  t1 rate {'—' if rate is None else f'{rate:.2f} %'}"
-            f"  t1 |dz| {v['t1_deviation_mm_mean']:.2f} mm  data {v['data_steps']}"
+            f"  t1 |dz| {v['t1_deviation_mm_mean']:.2f} mm  data {v['data_steps']}",
+            soft_wrap=True,
         )
 
 
