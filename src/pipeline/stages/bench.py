@@ -21,20 +21,26 @@ from pipeline.io.clouds import read_cloud
 from pipeline.io.metadata import read_meta
 from pipeline.models.csdm import CSDM
 from pipeline.models.deviation import DeviationModel
+from pipeline.models.stop import StopModel
 from pipeline.planning.optimizers import uniform_sequences
 from pipeline.planning.rollout import RolloutEvaluator
 from pipeline.sim.resistance import ResistanceModel
 from pipeline.stages.common import console, fail_cleanly
 
+INPUTS = ("V_geom", "roll")
+
 
 def bench_csdm(model: ResistanceModel, n: int, rng: np.random.Generator) -> CSDM:
-    """A CSDM fitted to ``n`` noisy samples of the simulator's deviation (a typical size)."""
-    v = rng.uniform(0.0, 3.0, n)
+    """A CSDM fitted to ``n`` noisy samples of the simulator's deviation (a typical size), with
+    the stop model learned from the same samples, as the pipeline trains it."""
+    v = rng.uniform(0.0, 4.0, n)
     roll = rng.uniform(-25.0, 25.0, n)
     feats = np.stack([v, np.zeros(n), np.zeros(n), 1.5 * v], axis=1)
     acts = np.stack([roll, np.zeros(n), np.zeros(n)], axis=1)
-    dz, _ = model.sample_deviation(feats, acts, rng)
-    return CSDM(["V_geom", "roll"], n_restarts=0).fit(np.stack([v, roll], axis=1), dz, rng)
+    dz, phys = model.sample_deviation(feats, acts, rng)
+    x, ok = np.stack([v, roll], axis=1), ~phys.protective_stop
+    stop = StopModel.fit(x, phys.protective_stop, INPUTS, c=10.0)
+    return CSDM(INPUTS, n_restarts=0, stop=stop).fit(x[ok], dz[ok], rng)
 
 
 def run_bench(
