@@ -49,26 +49,34 @@ def steps_to_reach(errors: np.ndarray, reference: float) -> int:
     return int(hit[0]) + 1 if hit.size else len(errors)
 
 
-def _paired_p(a: np.ndarray, b: np.ndarray) -> float | None:
+def _pairs(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The finite pairs of two paired samples; None if fewer than 2 or all equal (no test)."""
     a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
     ok = np.isfinite(a) & np.isfinite(b)
     if ok.sum() < 2 or np.allclose(a[ok], b[ok]):
         return None
-    d = a[ok] - b[ok]
+    return a[ok], b[ok]
+
+
+def _paired_p(a: np.ndarray, b: np.ndarray) -> float | None:
+    """Two-sided paired t-test p-value."""
+    pairs = _pairs(a, b)
+    if pairs is None:
+        return None
+    d = pairs[0] - pairs[1]
     if np.ptp(d) <= 1e-12 * np.abs(d).max():
         return 0.0  # one constant, non-zero difference: t is infinite
-    p = float(stats.ttest_rel(a[ok], b[ok]).pvalue)
+    p = float(stats.ttest_rel(*pairs).pvalue)
     return p if np.isfinite(p) else None
 
 
 def _wilcoxon_p(a: np.ndarray, b: np.ndarray) -> float | None:
     """Two-sided Wilcoxon signed-rank p-value of paired samples (exact for small n): robust
     where the paired t-test is not, e.g. when some runs of a method are stuck and others not."""
-    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
-    ok = np.isfinite(a) & np.isfinite(b)
-    if ok.sum() < 2 or np.allclose(a[ok], b[ok]):
+    pairs = _pairs(a, b)
+    if pairs is None:
         return None
-    p = float(stats.wilcoxon(a[ok], b[ok]).pvalue)
+    p = float(stats.wilcoxon(*pairs).pvalue)
     return p if np.isfinite(p) else None
 
 

@@ -24,7 +24,7 @@ from pipeline.algorithms.episode import STEP_COLUMNS, Episode, run_episode, step
 from pipeline.algorithms.policies import MPCPolicy
 from pipeline.geometry import overcuts, removal_features
 from pipeline.models.csdm import CSDM
-from pipeline.models.stop import StopModel
+from pipeline.models.stop import DEFAULT_C, StopModel
 from pipeline.planning.mpc import MPC
 from pipeline.sim.simulator import GrindingSimulator
 from pipeline.types import FloatArray
@@ -44,7 +44,7 @@ def train_csdm(
     inputs: Sequence[str],
     n_restarts: int,
     rng: np.random.Generator,
-    stop_c: float | None = 10.0,
+    stop_c: float | None = DEFAULT_C,
 ) -> CSDM:
     """Fit a CSDM on a data set: the GP on the steps the protective stop did not interrupt,
     the stop model (inverse L2 strength ``stop_c``; None: no stop model) on all of them."""
@@ -123,7 +123,7 @@ def run_mbrl(
     rng: np.random.Generator,
     on_episode: Callable[[EpisodeOutcome], None] | None = None,
     on_step: Callable[[int, int], None] | None = None,
-    stop_c: float | None = 10.0,
+    stop_c: float | None = DEFAULT_C,
 ) -> list[EpisodeOutcome]:
     """Algorithm 1, lines 12-24: episodes of MPC with the CSAM, re-training after each
     (``stop_c``: the stop model's regularisation, as in :func:`train_csdm`).

@@ -2,10 +2,9 @@
 
 Every model has the same small face, ``predict(features, actions) -> (mean, variance)`` and
 ``stop_probability(features, actions)``, so the planner and the CSAM never know which one
-they hold (mbrl-lib's small-face rule). The
-CSDM (:mod:`pipeline.models.csdm`) learns it; :class:`ZeroDeviation` is the Geometric method's
-belief (the GCM alone); :class:`TrueDeviation` is Proposed-GT's, the simulator's own noise-free
-model.
+they hold (mbrl-lib's small-face rule). The CSDM (:mod:`pipeline.models.csdm`) learns it;
+:class:`ZeroDeviation` is the Geometric method's belief (the GCM alone); :class:`TrueDeviation`
+is Proposed-GT's, the simulator's own noise-free model.
 """
 
 from __future__ import annotations

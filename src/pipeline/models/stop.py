@@ -27,6 +27,12 @@ from sklearn.preprocessing import StandardScaler
 
 from pipeline.types import BoolArray, FloatArray
 
+DEFAULT_C = 10.0
+"""Inverse L2 strength of the logistic fit (params.yaml ``csdm.stop_c``). On data like the
+simulator's (stop above V_geom = 3.06 mm), P(stop) = 1e-3 lies about 1.8 mm below the limit
+with 15 samples and 0.2 mm below it with 400; c = 1 still keeps 0.6 mm at 400, and c = 1e4
+trusts a boundary drawn from a handful of stops (0.3 mm at 15)."""
+
 
 @dataclass(frozen=True)
 class StopModel:

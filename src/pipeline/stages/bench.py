@@ -21,7 +21,7 @@ from pipeline.io.clouds import read_cloud
 from pipeline.io.metadata import read_meta
 from pipeline.models.csdm import CSDM
 from pipeline.models.deviation import DeviationModel
-from pipeline.models.stop import StopModel
+from pipeline.models.stop import DEFAULT_C, StopModel
 from pipeline.planning.optimizers import uniform_sequences
 from pipeline.planning.rollout import RolloutEvaluator
 from pipeline.sim.resistance import ResistanceModel
@@ -39,7 +39,7 @@ def bench_csdm(model: ResistanceModel, n: int, rng: np.random.Generator) -> CSDM
     acts = np.stack([roll, np.zeros(n), np.zeros(n)], axis=1)
     dz, phys = model.sample_deviation(feats, acts, rng)
     x, ok = np.stack([v, roll], axis=1), ~phys.protective_stop
-    stop = StopModel.fit(x, phys.protective_stop, INPUTS, c=10.0)
+    stop = StopModel.fit(x, phys.protective_stop, INPUTS, DEFAULT_C)
     return CSDM(INPUTS, n_restarts=0, stop=stop).fit(x[ok], dz[ok], rng)
 
 

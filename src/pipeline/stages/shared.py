@@ -18,6 +18,7 @@ from pipeline.geometry import chamfer
 from pipeline.io.clouds import read_cloud
 from pipeline.io.metadata import read_meta
 from pipeline.models.csdm import INPUT_COLUMNS
+from pipeline.models.stop import DEFAULT_C
 from pipeline.planning.mpc import MPC
 from pipeline.planning.optimizers import make_optimizer
 from pipeline.planning.rollout import RolloutEvaluator
@@ -70,7 +71,7 @@ class CSDMConfig:
     """Input columns: simulation ``[V_geom, roll]``; real robot ``[V_geom, w, h, d, roll, pitch]``."""
     n_restarts: int = 1
     """Restarts of the GP marginal-likelihood optimiser per fit."""
-    stop_c: float = 10.0
+    stop_c: float = DEFAULT_C
     """Inverse L2 strength of the logistic protective-stop model (larger: a sharper boundary
     from fewer stops)."""
 
