@@ -167,6 +167,11 @@ class RolloutEvaluator:
         Cost added at a step per unit of predicted protective-stop probability.
     backend : {"auto", "fast", "torch"}
     device : torch device for the torch backend (default: CUDA when available, else CPU).
+    overcut_target : (Do, 3) float, optional
+        The cloud the over-cut check uses when it differs from the Chamfer's target: on a real
+        cell the Chamfer compares what the sensor sees (:mod:`pipeline.perception.state`)
+        while the over-cut check keeps the whole target. A plane over-cuts when it over-cuts
+        either cloud.
     """
 
     def __init__(
@@ -176,11 +181,15 @@ class RolloutEvaluator:
         backend: str = "auto",
         device: str | None = None,
         stop_penalty: float = 1000.0,
+        overcut_target: Cloud | None = None,
     ) -> None:
         if backend not in ("auto", "fast", "torch"):
             raise ValueError(f"backend must be auto, fast or torch, got {backend!r}")
         self.target = np.ascontiguousarray(target, dtype=np.float64)
         self.penalties = Penalties(float(overcut_penalty), float(stop_penalty))
+        self.overcut_target = (
+            None if overcut_target is None else np.ascontiguousarray(overcut_target, dtype=np.float64)
+        )
         cuda = torch.cuda.is_available()
         self.device = torch.device(device or ("cuda" if cuda else "cpu"))
         self.backend = ("torch" if self.device.type == "cuda" else "fast") if backend == "auto" else backend
@@ -195,8 +204,23 @@ class RolloutEvaluator:
     ) -> Rollout:
         """Roll out and score ``sequences`` ``(K, H, 3)`` from ``state`` ``(D, 3)``."""
         if self.backend == "torch":
-            return self.evaluate_reference(state, sequences, deviation, eta)
-        return self.evaluate_fast(state, sequences, deviation, eta)
+            rollout = self.evaluate_reference(state, sequences, deviation, eta)
+        else:
+            rollout = self.evaluate_fast(state, sequences, deviation, eta)
+        return rollout if self.overcut_target is None else self._with_overcut_target(sequences, rollout, eta)
+
+    def _with_overcut_target(self, sequences: ActionSequences, rollout: Rollout, eta: float) -> Rollout:
+        """The rollout with its over-cut flags widened to :attr:`overcut_target`."""
+        assert self.overcut_target is not None
+        seq = _check_sequences(sequences)
+        normals = plane_frames(seq)[..., 2, :]  # (K, H, 3)
+        # One horizon step at a time: (K, Do) dot products, not (K, H, Do).
+        support = np.stack([(normals[:, tau] @ self.overcut_target.T).max(axis=1) for tau in range(seq.shape[1])], 1)
+        wider = rollout.overcut | (support > seq[..., 2] + rollout.deviation)
+        return _assemble(
+            rollout.chamfer, wider.astype(np.float64), rollout.variance, rollout.deviation,
+            rollout.features, rollout.stop, eta, self.penalties,
+        )  # fmt: skip
 
     # -- the fast, exact CPU path ------------------------------------------------------------
 

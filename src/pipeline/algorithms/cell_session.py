@@ -1,0 +1,166 @@
+"""A grinding session on the virtual robot cell, as a real cell would record it.
+
+:func:`record_session` runs a policy on :class:`pipeline.sim.robot_cell.RobotCell` the way a
+lab runs its cell: scan, plan from the scan, command a plane, grind (the F/T sensor streams,
+protective control may interrupt), scan again. The policy sees only the registered scans
+(:func:`pipeline.algorithms.next_cut.observe`), never the cell's truth. The result is a
+:class:`pipeline.io.bags.Session` (what the bag holds) and the truth of every step (what
+only a simulator knows: the actual plane, the deviation, the stop, the scans' pose errors),
+so that ``grind ingest`` can be checked against it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from pipeline.algorithms.next_cut import Observation
+from pipeline.algorithms.policies import Decision, Policy
+from pipeline.geometry import chamfer, overcuts, removal_features
+from pipeline.io.recording import CommandMsg, ScanMsg, Session
+from pipeline.sim.robot_cell import RobotCell
+from pipeline.sim.scanner import Scan, visible_cloud
+from pipeline.types import Cloud, FloatArray
+
+SESSION_START_NS = 1_767_225_600 * 10**9
+"""Recordings start at 2026-01-01T00:00:00Z: a fixed clock makes a recording reproducible."""
+
+COMMAND_DELAY_S = 0.5
+"""From a scan to the next command (the planner's time)."""
+APPROACH_S = 0.5
+"""From the command to the first contact with the belt."""
+SCAN_DELAY_S = 0.5
+"""From the end of the contact to the scan after it."""
+
+
+class RandomVolumePolicy:
+    """Algorithm 1's initial data on a real cell: uniform planes within the bounds whose
+    removal ``V_geom`` on the observed state lies in a range and that do not over-cut."""
+
+    name = "Random"
+
+    def __init__(
+        self, lower: FloatArray, upper: FloatArray, target: Cloud, volume_range: tuple[float, float],
+        max_draws: int = 200_000,
+    ) -> None:  # fmt: skip
+        self.lower, self.upper = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
+        self.target = np.asarray(target, dtype=np.float64)
+        self.volume_range = volume_range
+        self.max_draws = max_draws
+
+    def act(self, state: Cloud, rng: np.random.Generator) -> Decision:
+        lo_v, hi_v = self.volume_range
+        for _ in range(0, self.max_draws, 256):
+            draws = self.lower + (self.upper - self.lower) * rng.random((256, 3))
+            v = removal_features(state, draws)[:, 0]
+            ok = np.flatnonzero((v > 0.0) & (v >= lo_v) & (v <= hi_v) & ~overcuts(self.target, draws))
+            if ok.size:
+                return Decision(draws[ok[0]], np.nan, np.nan, np.nan, 0)
+        raise RuntimeError(
+            f"no plane with V_geom in [{lo_v}, {hi_v}] that does not over-cut in {self.max_draws} draws"
+        )
+
+
+@dataclass(frozen=True)
+class RecordedSession:
+    """A session as the bag holds it, and its truth."""
+
+    session: Session
+    truth: dict[str, Any]
+    """``{"session", "steps": [per-step truth], "scans": [pose errors]}`` (JSON-ready)."""
+    final_state: Cloud
+    """``(D, 3)`` the planner's state after the last step (from the last scan)."""
+
+
+def _ns(seconds: float) -> int:
+    return SESSION_START_NS + round(seconds * 1e9)
+
+
+def record_session(
+    cell: RobotCell,
+    policy: Policy,
+    steps: int,
+    observe: Callable[[FloatArray, FloatArray], Observation],
+    visible_target: Cloud,
+    rng: np.random.Generator,
+    name: str,
+    frame_id: str = "workpiece",
+    on_step: Callable[[int], None] | None = None,
+) -> RecordedSession:
+    """Grind ``steps`` planes chosen by ``policy`` from the scans, and record everything.
+
+    ``observe(points, commanded_so_far)`` registers a scan into the planner's state;
+    ``visible_target`` is the target as the sensor sees it (the truth's shape error is the
+    noise-free visible shape against it).
+    """
+    n_points = len(visible_target)
+    scans: list[ScanMsg] = []
+    scan_truth: list[dict[str, Any]] = []
+    commands: list[CommandMsg] = []
+    w_t: list[FloatArray] = []
+    w_f: list[FloatArray] = []
+    w_m: list[FloatArray] = []
+    stops: list[int] = []
+    rows: list[dict[str, Any]] = []
+    clock = 0.0
+
+    def take(scan: Scan) -> None:
+        scans.append(ScanMsg(_ns(clock), frame_id, scan.points.copy()))
+        scan_truth.append({"stamp_s": clock, "pose_error": scan.pose_error.tolist(), "points": len(scan.points)})
+
+    def true_error() -> float:
+        return float(chamfer(visible_cloud(cell.mesh(), cell.scanner, n_points), visible_target))
+
+    first = cell.reset()
+    take(first)
+    rows_error = [true_error()]
+    latest = first
+    done: list[FloatArray] = []
+    obs = observe(latest.points, np.zeros((0, 3)))
+    for t in range(1, steps + 1):
+        decision = policy.act(obs.state, rng)
+        clock += COMMAND_DELAY_S
+        commands.append(CommandMsg(_ns(clock), frame_id, np.asarray(decision.action, dtype=np.float64).copy()))
+        result = cell.step(decision.action)
+        contact = clock + APPROACH_S
+        if len(result.wrench_t_s):
+            w_t.append(np.array([_ns(contact + s) for s in result.wrench_t_s], dtype=np.int64))
+            w_f.append(result.wrench_force_n)
+            w_m.append(result.wrench_torque_nm)
+        if result.protective_stop:
+            stops.append(_ns(contact + (float(result.wrench_t_s[-1]) if len(result.wrench_t_s) else 0.0)))
+        clock = contact + cell.model.contact_duration_s + SCAN_DELAY_S
+        latest = cell.scan()
+        take(latest)
+        done.append(result.commanded)
+        rows_error.append(true_error())
+        rows.append({
+            "step": t, "roll_deg": float(result.commanded[0]), "pitch_deg": float(result.commanded[1]),
+            "z_cmd_mm": float(result.commanded[2]), "z_actual_mm": float(result.actual[2]),
+            "deviation_mm": float(result.deviation_mm), "protective_stop": bool(result.protective_stop),
+            "normal_force_n": float(result.normal_force_n), "overcut": bool(result.overcut),
+            "true_features": dict(zip(("V", "A", "w", "h", "d"), map(float, result.true_features), strict=True)),
+            "shape_error": rows_error[-1], "predicted_shape_error": float(decision.predicted_shape_error),
+            "predicted_deviation_mm": float(decision.predicted_deviation),
+        })  # fmt: skip
+        obs = observe(latest.points, np.asarray(done))
+        if on_step is not None:
+            on_step(t)
+    session = Session(
+        name=name,
+        sources=(),
+        scans=tuple(scans),
+        commands=tuple(commands),
+        wrench_stamps_ns=np.concatenate(w_t) if w_t else np.zeros(0, dtype=np.int64),
+        forces_n=np.concatenate(w_f) if w_f else np.zeros((0, 3)),
+        torques_nm=np.concatenate(w_m) if w_m else np.zeros((0, 3)),
+        wrench_frame_ids=(frame_id,),
+        stop_stamps_ns=np.asarray(stops, dtype=np.int64),
+        has_stop_topic=True,
+        end_ns=_ns(clock),
+    )
+    truth = {"session": name, "initial_shape_error": rows_error[0], "steps": rows, "scans": scan_truth}
+    return RecordedSession(session, truth, obs.state)

@@ -1,0 +1,267 @@
+"""The robot cell: exact removal on the solid (analytic boxes), the documented physics and its
+calibration on Object A, the protective stop, the F/T wrench, over-cut and determinism."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from pipeline.geometry.planes import plane_frames
+from pipeline.objects import cad
+from pipeline.sim.robot_cell import RobotCell, RobotCellModel, Workpiece
+from pipeline.sim.scanner import ScannerModel
+
+TOL = 1e-9  # exact CSG in float64 on a 20 mm box: round-off is about 1e-13 mm
+
+
+def box(half: float = 10.0, top: float = 10.0) -> trimesh.Trimesh:
+    """The solid ``[-half, half]^2 x [0, top]``."""
+    return trimesh.creation.box(extents=(2 * half, 2 * half, top)).apply_translation((0.0, 0.0, top / 2))
+
+
+def cell(seed: int = 0, model: RobotCellModel | None = None, target_top: float = 5.0) -> RobotCell:
+    """A 20 x 20 x 10 mm box over a 20 x 20 x ``target_top`` mm target."""
+    return RobotCell(
+        box(), box(top=target_top), model or RobotCellModel(), ScannerModel(), np.random.default_rng(seed)
+    )
+
+
+def support(mesh: trimesh.Trimesh, action) -> float:
+    """Largest ``n.p`` over the mesh's vertices."""
+    return float((mesh.vertices @ plane_frames(np.asarray(action, dtype=np.float64))[2]).max())
+
+
+def convex_surface_distance(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
+    """Signed distance of points to a convex mesh's surface: the largest height above a face plane."""
+    heights = points @ mesh.face_normals.T - np.einsum("fj,fj->f", mesh.face_normals, mesh.triangles[:, 0])
+    return heights.max(axis=1)
+
+
+# -- the solid ------------------------------------------------------------------------------
+
+
+def test_horizontal_cut_of_a_box_is_analytic():
+    piece = Workpiece(box())
+    removal = piece.removal(np.array([0.0, 0.0, 7.0]))
+    assert removal.volume_mm3 == pytest.approx(20 * 20 * 3, abs=TOL)
+    assert removal.contact_area_mm2 == pytest.approx(400.0, abs=TOL)
+    np.testing.assert_allclose(removal.features, [3.0, 400.0, 20.0, 20.0, 3.0], atol=1e-9)
+    np.testing.assert_allclose(removal.contact_centroid_mm, [0.0, 0.0, 7.0], atol=1e-9)
+    piece.cut(np.array([0.0, 0.0, 7.0]))
+    assert piece.mesh().volume == pytest.approx(20 * 20 * 7, abs=1e-6)
+    assert piece.mesh().bounds[1, 2] == pytest.approx(7.0, abs=TOL)
+
+
+@pytest.mark.parametrize(("roll", "pitch"), [(0.0, 30.0), (30.0, 0.0), (0.0, -20.0)])
+def test_tilted_cut_of_a_box_is_a_known_wedge(roll, pitch):
+    """The plane through the top's centre line at tilt t removes a triangular prism: legs 10 and
+    10 tan t, 20 long; its cut face is 10 / cos t by 20; its apex lies 10 sin t above the plane."""
+    t = np.deg2rad(abs(roll) + abs(pitch))
+    action = np.array([roll, pitch, 10.0 * np.cos(t)])
+    piece = Workpiece(box())
+    removal = piece.removal(action)
+    volume, area = 0.5 * 10 * 10 * np.tan(t) * 20, 10 / np.cos(t) * 20
+    across, along = (10 / np.cos(t), 20.0) if pitch else (20.0, 10 / np.cos(t))
+    assert removal.volume_mm3 == pytest.approx(volume, rel=1e-9)
+    assert removal.contact_area_mm2 == pytest.approx(area, rel=1e-9)
+    np.testing.assert_allclose(
+        removal.features, [volume / area, area, across, along, 10 * np.sin(t)], rtol=1e-9
+    )
+    n = plane_frames(action)[2]
+    c = removal.contact_centroid_mm
+    assert c @ n == pytest.approx(action[2], abs=1e-9)  # on the plane, in the cut face's middle
+    assert abs(c[0] + c[1]) == pytest.approx(5.0, abs=1e-6)  # the slice is snapped to about 1e-8 mm
+    piece.cut(action)
+    assert support(piece.mesh(), action) == pytest.approx(action[2], abs=1e-9)
+    assert piece.mesh().volume == pytest.approx(4000.0 - volume, rel=1e-9)
+
+
+def test_plane_above_the_solid_removes_nothing():
+    removal = Workpiece(box()).removal(np.array([10.0, -5.0, 20.0]))
+    assert not removal.contact
+    np.testing.assert_array_equal(removal.features, np.zeros(5))
+
+
+def test_open_mesh_is_rejected():
+    mesh = box()
+    open_mesh = trimesh.Trimesh(mesh.vertices, mesh.faces[:-1], process=False)
+    with pytest.raises(ValueError, match="manifold"):
+        Workpiece(open_mesh)
+
+
+# -- the physics ----------------------------------------------------------------------------
+
+
+def test_deviation_follows_the_documented_formula():
+    m = RobotCellModel()
+    v, area, roll, pitch = 2.0, 150.0, 12.0, -18.0
+    f_n = m.specific_energy / m.belt_speed_mps * v * (1 + m.clogging_per_mm * v)
+    f_n *= (area / m.contact_area_ref_mm2) ** m.contact_area_exponent
+    k = m.stiffness_n_per_mm * np.exp(
+        m.stiffness_roll_gain * np.sin(np.deg2rad(roll)) + m.stiffness_pitch_gain * np.sin(np.deg2rad(pitch))
+    )
+    phys = m.physics(np.array([v, area, 10.0, 10.0, 4.0]), np.array([roll, pitch, 20.0]))
+    assert float(phys.normal_force_n) == pytest.approx(f_n, rel=1e-14)
+    assert float(phys.tangential_force_n) == pytest.approx(m.force_ratio * f_n, rel=1e-14)
+    assert float(phys.deviation_mm) == pytest.approx(f_n / k, rel=1e-14)
+    assert not phys.protective_stop
+
+
+def test_calibration_one_mm_over_the_reference_area_deviates_one_mm():
+    phys = RobotCellModel().physics(np.array([1.0, 400.0, 20.0, 20.0, 1.0]), np.zeros(3))
+    assert float(phys.deviation_mm) == pytest.approx(1.0, abs=0.05)
+
+
+def test_deviation_grows_with_depth_and_with_contact_area_at_equal_depth():
+    m = RobotCellModel()
+    v = np.linspace(0.1, 2.5, 20)
+    by_depth = m.physics(np.stack([v, np.full(20, 300.0), *np.ones((2, 20)), 2 * v], 1), np.zeros((20, 3)))
+    area = np.linspace(20.0, 700.0, 20)
+    by_area = m.physics(np.stack([np.ones(20), area, *np.ones((2, 20)), np.ones(20)], 1), np.zeros((20, 3)))
+    assert (np.diff(by_depth.deviation_mm) > 0).all()
+    assert (np.diff(by_area.deviation_mm) > 0).all()
+    assert (np.diff(by_area.normal_force_n, 2) < 0).all()  # sub-linear in the area (zeta < 1)
+
+
+def test_stiffness_depends_on_roll_and_on_pitch():
+    m = RobotCellModel()
+    k0 = float(m.stiffness(0.0, 0.0))
+    assert k0 == pytest.approx(m.stiffness_n_per_mm)
+    assert float(m.stiffness(20.0, 0.0)) > k0 > float(m.stiffness(-20.0, 0.0))
+    assert float(m.stiffness(0.0, 20.0)) > k0 > float(m.stiffness(0.0, -20.0))
+    assert float(m.stiffness(20.0, 0.0)) != pytest.approx(float(m.stiffness(0.0, 20.0)))
+
+
+def test_protective_stop_leaves_the_shape_nearly_unchanged():
+    c = cell()
+    s = c.step(np.array([0.0, 0.0, 4.0]))  # 6 mm over the whole 400 mm^2 top: 114 N
+    m = c.model
+    assert s.protective_stop and s.normal_force_n > m.force_limit_n
+    assert s.deviation_mm == pytest.approx((1 - m.stop_residual) * 6.0, abs=1e-12)
+    assert c.mesh().volume == pytest.approx(4000.0 - 400.0 * m.stop_residual * 6.0, rel=1e-9)
+    assert not s.overcut
+
+
+def test_settle_balances_the_spring_against_the_force_of_the_actual_cut():
+    """A flat cut of a 20 x 20 mm box commanded c deep: the actual cut is c - dz deep over the
+    whole 400 mm^2 top, so K dz = (k / S_g) (c - dz) (1 + gamma (c - dz)) at A = A_ref."""
+    m = RobotCellModel(noise_std_mm=0.0, force_limit_n=1e9)
+    c = cell(model=m)
+    commanded = np.array([0.0, 0.0, 8.0])  # 2 mm deep
+    dz, f_n = c.settle(commanded, c.workpiece.removal(commanded))
+    depth = 2.0 - dz
+    analytic = m.specific_energy / m.belt_speed_mps * depth * (1 + m.clogging_per_mm * depth)
+    assert f_n == pytest.approx(analytic, abs=1e-3)
+    assert f_n == pytest.approx(m.stiffness_n_per_mm * dz, rel=1e-12)
+    assert 0.0 < dz < 2.0
+    s = c.step(commanded)
+    assert s.deviation_mm == pytest.approx(dz, abs=1e-12) and s.normal_force_n == pytest.approx(f_n)
+
+
+def test_full_face_cut_of_object_a_trips_the_stop_between_three_and_three_and_a_half_mm():
+    """Calibration on Object A: the 24 x 24 mm material top (z = 23.5) commanded 3 mm deep settles
+    just below the limit, 3.5 mm deep trips it; 2.5 mm deep deviates about 1.4 mm."""
+    a = cad.build_object("A")
+    model = RobotCellModel(noise_std_mm=0.0)
+
+    def step(z: float):
+        c = RobotCell(a.initial, a.target, model, ScannerModel(), np.random.default_rng(0))
+        return c.step(np.array([0.0, 0.0, z]))
+
+    assert step(23.5 - 3.0).true_features[1] == pytest.approx(576.0, rel=1e-6)
+    assert not step(23.5 - 3.0).protective_stop
+    assert step(23.5 - 3.5).protective_stop
+    assert step(23.5 - 2.5).deviation_mm == pytest.approx(1.37, abs=0.05)
+
+
+def test_no_contact_no_force_no_deviation_no_wrench():
+    c = cell()
+    s = c.step(np.array([5.0, 5.0, 30.0]))
+    assert s.normal_force_n == 0.0 and s.deviation_mm == 0.0 and not s.protective_stop
+    np.testing.assert_array_equal(s.true_features, np.zeros(5))
+    assert (
+        s.wrench_t_s.shape == (0,) and s.wrench_force_n.shape == (0, 3) and s.wrench_torque_nm.shape == (0, 3)
+    )
+    assert c.mesh().volume == pytest.approx(4000.0, rel=1e-12)
+
+
+def test_actual_plane_is_the_commanded_plus_deviation_and_is_the_new_surface():
+    c = cell()
+    action = np.array([20.0, -10.0, 9.0])
+    s = c.step(action)
+    assert not s.protective_stop and s.deviation_mm > 0
+    np.testing.assert_array_equal(s.actual, [*action[:2], action[2] + s.deviation_mm])
+    assert support(c.mesh(), action) == pytest.approx(s.actual[2], abs=1e-9)
+
+
+def test_overcut_is_the_actual_plane_cutting_into_the_target():
+    assert not cell().step(np.array([0.0, 0.0, 8.0])).overcut
+    noiseless = RobotCellModel(noise_std_mm=0.0)
+    assert cell(model=noiseless, target_top=9.5).step(np.array([20.0, 0.0, 8.0])).overcut
+
+
+def test_same_seed_same_step_and_different_seed_different():
+    action = np.array([15.0, 5.0, 8.5])
+    one, two, other = cell(3).step(action), cell(3).step(action), cell(4).step(action)
+    assert one.deviation_mm == two.deviation_mm
+    np.testing.assert_array_equal(one.wrench_force_n, two.wrench_force_n)
+    np.testing.assert_array_equal(one.wrench_torque_nm, two.wrench_torque_nm)
+    assert one.deviation_mm != other.deviation_mm
+
+
+def test_reset_restores_the_workpiece():
+    c = cell()
+    c.step(np.array([20.0, 0.0, 8.0]))
+    c.reset(np.random.default_rng(1))
+    assert c.mesh().volume == pytest.approx(4000.0, rel=1e-12)
+
+
+# -- the wrench -----------------------------------------------------------------------------
+
+
+def test_wrench_peak_along_the_normal_is_the_normal_force():
+    c = cell()
+    action = np.array([20.0, -10.0, 9.0])
+    s = c.step(action)
+    m = c.model
+    e1, _, n = plane_frames(action)
+    along_n = s.wrench_force_n @ n
+    assert np.abs(along_n).max() == pytest.approx(s.normal_force_n, abs=5 * m.force_noise_n)
+    assert np.median(along_n) < 0  # the belt pushes the part back out of the cut
+    assert (s.wrench_force_n @ e1).max() == pytest.approx(s.tangential_force_n, abs=5 * m.force_noise_n)
+    expected = np.arange(len(s.wrench_t_s)) / m.wrench_rate_hz
+    np.testing.assert_allclose(s.wrench_t_s, expected, atol=1e-12)
+    assert s.wrench_t_s[-1] == pytest.approx(m.contact_duration_s)
+    assert abs(along_n[0]) < 5 * m.force_noise_n and abs(along_n[-1]) < 5 * m.force_noise_n
+
+
+def test_wrench_torque_is_the_force_about_the_origin_at_the_cut_face_centroid():
+    c = cell()
+    action = np.array([20.0, -10.0, 9.0])
+    centroid = c.workpiece.removal(action).contact_centroid_mm
+    s = c.step(action)
+    expected = 1e-3 * np.cross(centroid, s.wrench_force_n)  # mm x N -> N m
+    np.testing.assert_allclose(s.wrench_torque_nm, expected, atol=5 * c.model.torque_noise_nm)
+    assert np.abs(expected).max() > 10 * c.model.torque_noise_nm  # the lever arm shows
+
+
+def test_wrench_on_a_stop_rises_just_above_the_limit_and_ends_there():
+    c = cell()
+    s = c.step(np.array([0.0, 0.0, 4.0]))
+    m = c.model
+    peak = np.abs(s.wrench_force_n @ plane_frames(np.zeros(3))[2]).max()
+    assert peak > m.force_limit_n
+    assert peak == pytest.approx(m.stop_overshoot * m.force_limit_n, abs=5 * m.force_noise_n)
+    assert s.wrench_t_s[-1] < m.ramp_s
+
+
+def test_true_cloud_lies_on_the_current_surface():
+    c = cell()
+    action = np.array([20.0, -10.0, 9.0])
+    s = c.step(action)
+    cloud = c.true_cloud(300, np.random.default_rng(0))
+    assert cloud.shape == (300, 3)
+    assert np.abs(convex_surface_distance(c.mesh(), cloud)).max() < 1e-9
+    on_cut = np.abs(cloud @ plane_frames(action)[2] - s.actual[2]) < 1e-9
+    assert 0 < on_cut.sum() < len(cloud)  # the new cut face is sampled, and so is the rest
