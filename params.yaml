@@ -96,3 +96,61 @@ generalize:
   reference_margin: 0.15
   seed: 2000
   methods: [Random, Geometric, Proposed, Proposed-GT]
+
+# --- Real grinding cells (RECORDING.md): recordings in, the next cut out ---------------------
+# `grind ingest`, `grind train`, `grind plan` and `grind record` (the virtual robot cell).
+
+# How a cell's recordings are read (ROS 1 .bag, ROS 2 sqlite3 or mcap folders).
+recording:
+  scan_topic: /grinding/scan                 # sensor_msgs/msg/PointCloud2
+  command_topic: /grinding/command           # geometry_msgs/msg/PoseStamped
+  wrench_topic: /grinding/wrench             # geometry_msgs/msg/WrenchStamped
+  stop_topic: /grinding/protective_stop      # std_msgs/msg/Bool
+  frame_id: workpiece         # every scan and command must be in this frame
+  force_limit_n: 20.0         # stop detection from the force where a bag has no stop topic (= robot_cell.force_limit_n)
+  min_scan_points: 500        # a scan with fewer valid points is unusable
+  state_points: 2048          # D: registered scans are thinned to this (= prepare.n_points)
+
+# Planning on a cell: the project page's robot settings.
+cell_planning:
+  alpha: 12.0                 # variance scale (paper, real robot)
+  beta: 2.0                   # variance reduction factor (paper, real robot)
+  steps: 30                   # T (paper, real robot)
+  random_volume_range_mm: [0.1, 2.0]   # V_geom range of random initial cuts (paper, real robot)
+  finish_improvement_mm2: 0.002        # finished when no plane lowers the shape error by more
+
+# The virtual robot cell (src/pipeline/sim/robot_cell.py), after the paper's robot experiment.
+# Fixed before any method is evaluated. F_n = k / S_g * V (1 + gamma V) (A / A_ref)^zeta with V the
+# mean depth and A the contact area of the actual cut; the robot settles where
+# K(roll, pitch) dz = F_n, K = K0 exp(kappa_r sin roll + kappa_p sin pitch); stop above the limit.
+robot_cell:
+  specific_energy: 120.0      # k: N per mm of depth at 1 m/s (PLA-like polymer on a WA#80 belt)
+  belt_speed_mps: 12.0        # S_g: belt speed (the paper's BDS-100 belt grinder)
+  force_ratio: 0.6            # lambda = F_t / F_n
+  clogging_per_mm: 0.15       # gamma: super-linear growth with depth (friction heat, clogging), 1/mm
+  contact_area_ref_mm2: 400.0 # A_ref: contact area of area factor 1 (a 20 x 20 mm face)
+  contact_area_exponent: 0.5  # zeta: more grains engage over a larger contact, sub-linearly
+  stiffness_n_per_mm: 11.5    # K0: a UR5e holding a part at arm's length is soft
+  stiffness_roll_gain: 0.8    # kappa_r: the wrist takes a rolled load (x1.40 at +25 deg)
+  stiffness_pitch_gain: 0.5   # kappa_p: elbow and shoulder take a pitched load (x1.24 at +25 deg)
+  noise_std_mm: 0.1           # deviation noise on an uninterrupted contact
+  force_limit_n: 20.0         # protective stop: the flat top of A commanded 3.5 mm deep trips it
+  stop_residual: 0.02         # fraction of the commanded depth still removed when stopped
+  stop_overshoot: 1.05        # on a stop the force rises to this multiple of the limit
+  wrench_rate_hz: 500.0       # F/T sensor rate (a UR5e's built-in sensor)
+  contact_duration_s: 1.5     # one grinding pass
+  ramp_s: 0.3                 # force ramp entering and leaving the belt
+  force_noise_n: 0.2          # F/T force noise per axis
+  torque_noise_nm: 0.005      # F/T torque noise per axis
+
+# Its 3D sensor (src/pipeline/sim/scanner.py), and the view `grind plan` compares a scan with.
+scanner:
+  position_mm: [0.0, -70.0, 110.0]  # optical centre: above and in front of the part
+  look_at_mm: [0.0, 0.0, 7.0]
+  up: [0.0, 0.0, 1.0]
+  fov_deg: 28.0               # frames the 40 mm part: about 10.5K hits on object A
+  width_px: 160
+  height_px: 120
+  depth_noise_mm: 0.03        # along each ray (a YCAM3D-class structured-light sensor)
+  pose_error_deg: 0.5         # largest rotation of a scan's pose error (RECORDING.md)
+  pose_error_mm: 0.5          # largest translation of a scan's pose error (RECORDING.md)

@@ -23,7 +23,7 @@ import dataclasses
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
-from scipy.spatial import ConvexHull, QhullError, cKDTree
+from scipy.spatial import cKDTree
 
 from pipeline.geometry.planes import plane_frames
 from pipeline.types import BoolArray, Cloud, FloatArray
@@ -45,10 +45,10 @@ about a third of the noise) while staying within about 1 mm on a 0.5 mm scan."""
 
 NEW_SURFACE_SIGMAS = 6.0
 """A point of the scan after is new when it lies farther than this many noise sigmas from
-the surface before, along that surface's local normal. The distance of an old point is the
-difference of two noisy samples (sigma times sqrt 2) plus the local fit's error: 6 sigma
-leaves one old point in a million flagged, and a cut 0.3 mm deep (at 0.05 mm noise) is
-seen."""
+the surface before, along that surface's local normal. An old point's distance is the
+difference of two noisy samples, sigma times sqrt 2, so 6 sigma is 4.2 of its sigmas:
+about 3 old points in 100 000 are flagged (under one a scan), and a cut 0.3 mm deep (at
+0.05 mm noise) is seen."""
 
 NEW_SURFACE_MIN_TOL_MM = 0.1
 """Smallest normal tolerance, for nearly noise-free scans: the CAD tessellation's chord sag
@@ -83,6 +83,14 @@ PEAK_CONTRAST = 5.0
 """The peak's window must hold this many times the candidates that a uniform spread of the
 other candidates over the band would put into it: a face is a peak, not a crowded band."""
 
+AREA_CELL_MM = 1.0
+"""Side of the square cells the face's visible area is counted in: two to three scan
+spacings, so that a face's interior fills every cell."""
+
+AREA_CELL_POINTS = 2
+"""Inliers a cell needs to count: an outlier that happens to fall into the inlier slab sits
+alone in its cell."""
+
 
 @dataclasses.dataclass(frozen=True)
 class PlaneFit:
@@ -99,7 +107,8 @@ class PlaneFit:
     residual_mm : float
         Robust spread (1.4826 MAD) of the inliers' ``n.p`` about ``z_actual``.
     area_mm2 : float
-        Area of the inliers' convex hull in the plane: the visible extent of the face.
+        Visible area of the face: the area of the ``AREA_CELL_MM`` cells of the plane that
+        hold at least ``AREA_CELL_POINTS`` inliers.
     inlier_fraction : float
         Inliers over all candidates (new points in the band).
     """
@@ -256,7 +265,7 @@ def fit_cut_plane(
         deviation_mm=location - z_cmd,
         n_inliers=n_in,
         residual_mm=sigma,
-        area_mm2=_hull_area(post[candidates[inliers]] @ plane_frames(cmd)[:2].T),
+        area_mm2=_cell_area(post[candidates[inliers]] @ plane_frames(cmd)[:2].T),
         inlier_fraction=n_in / len(h),
     )
 
@@ -289,14 +298,11 @@ def _clipped_location(h: FloatArray, peak: float, max_rounds: int = 20) -> tuple
     return location, sigma, inliers
 
 
-def _hull_area(uv: FloatArray) -> float:
-    """Area of the 2-D convex hull of ``uv`` ``(n, 2)``; 0 when it is degenerate."""
-    if len(uv) < 3:
-        return 0.0
-    try:
-        return float(ConvexHull(uv).volume)
-    except QhullError:
-        return 0.0
+def _cell_area(uv: FloatArray) -> float:
+    """Area of the ``AREA_CELL_MM`` cells that hold ``AREA_CELL_POINTS`` of ``uv`` ``(n, 2)``."""
+    cells = np.floor(uv / AREA_CELL_MM).astype(np.int64)
+    _, counts = np.unique(cells, axis=0, return_counts=True)
+    return float(np.count_nonzero(counts >= AREA_CELL_POINTS)) * AREA_CELL_MM**2
 
 
 def _cloud(points: Cloud, name: str) -> Cloud:

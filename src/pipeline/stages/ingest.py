@@ -135,6 +135,8 @@ def command(
     if truths and tables:
         summary["accuracy"] = accuracy(table, truths)
     if not tables or not table["usable"].any():
+        for line in summary.get("problems", []):
+            console.print(f"ingest: unusable: {line}")
         raise InputError(f"nothing usable in {len(bags)} bag(s): no step table written", bags[0])
     with atomic_path(out) as tmp:
         table.to_parquet(tmp, index=False)

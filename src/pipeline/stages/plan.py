@@ -32,10 +32,14 @@ metres is 1000 times smaller)."""
 
 def load_model(uri: str):  # type: ignore[no-untyped-def]
     """A CSDM from ``models:/NAME@ALIAS`` or a model folder; a missing or corrupt one is one line."""
+    if not uri.startswith("models:/"):
+        from pipeline.io.csdm_files import read_csdm_folder
+
+        if not (Path(uri) / "MLmodel").is_file():
+            raise InputError("no MLflow model here (expected a folder with an MLmodel file, or models:/NAME@ALIAS)", uri)
+        return read_csdm_folder(uri)
     from pipeline.tracking import load_csdm
 
-    if not uri.startswith("models:/") and not (Path(uri) / "MLmodel").is_file():
-        raise InputError("no MLflow model here (expected a folder with an MLmodel file, or models:/NAME@ALIAS)", uri)
     try:
         return load_csdm(uri)
     except Exception as exc:  # MLflow and skops raise many types for a bad model
