@@ -59,7 +59,19 @@ def cell(tmp_path_factory: pytest.TempPathFactory) -> Path:
         run("prepare", "--out-dir", "data/clouds")
         bags = []
         for seed, (fmt, name) in enumerate(CONTAINERS.items()):
-            run("record", "--method", "Random", "--steps", "8", "--seed", str(seed), "--format", fmt, "--out", f"bags/{name}")
+            run(
+                "record",
+                "--method",
+                "Random",
+                "--steps",
+                "8",
+                "--seed",
+                str(seed),
+                "--format",
+                fmt,
+                "--out",
+                f"bags/{name}",
+            )
             bags.append(f"bags/{name}")
         run("record", "--method", "Geometric", "--steps", "3", "--seed", "9", "--out", "bags/geo")
         bags.append("bags/geo")
@@ -120,7 +132,9 @@ def test_a_csdm_trains_on_the_ingested_table_through_the_cli(cell: Path) -> None
 def test_plan_on_a_bag_returns_a_bounded_plan_that_does_not_overcut(cell: Path) -> None:
     if not (cell / "models/robot/MLmodel").is_file():
         run("train", "data/steps.parquet", "--inputs", "V_geom,w,h,d,roll,pitch", "--out", "models/robot")
-    out = run("plan", "--scan", "bags/r2", "--object", "A", "--model", "models/robot", "--json", "--out", "plan.png")
+    out = run(
+        "plan", "--scan", "bags/r2", "--object", "A", "--model", "models/robot", "--json", "--out", "plan.png"
+    )
     answer = json.loads(out.strip().splitlines()[-1])
     assert list(answer)[: len(PLAN_KEYS)] == PLAN_KEYS
     meta = json.loads((cell / "data/clouds/A/meta.json").read_text())
@@ -128,7 +142,7 @@ def test_plan_on_a_bag_returns_a_bounded_plan_that_does_not_overcut(cell: Path) 
     action = np.array([answer["roll_deg"], answer["pitch_deg"], answer["z_mm"]])
     assert not answer["finished"] and ((lower <= action) & (action <= upper)).all()
     assert answer["overcut_safe"]
-    cut = action + [0.0, 0.0, answer["predicted_deviation_mm"]]
+    cut = action + np.array([0.0, 0.0, answer["predicted_deviation_mm"]])
     assert not overcuts(read_cloud(cell / "data/clouds/A/target.ply"), cut)
     assert answer["predicted_shape_error"] < answer["shape_error_now"]
     import matplotlib.image
@@ -146,7 +160,9 @@ def test_plan_says_a_finished_part_is_finished(cell: Path) -> None:
     scan = scan_mesh(target, ScannerModel(), np.random.default_rng(0))
     write_cloud(cell / "finished.ply", scan.points)
     answer = json.loads(
-        run("plan", "--scan", "finished.ply", "--object", "A", "--model", "models/robot", "--json").splitlines()[-1]
+        run(
+            "plan", "--scan", "finished.ply", "--object", "A", "--model", "models/robot", "--json"
+        ).splitlines()[-1]
     )
     assert answer["finished"] is True and answer["roll_deg"] is None
     write_cloud(cell / "metres.ply", scan.points / 1000.0)

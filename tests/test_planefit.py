@@ -43,7 +43,9 @@ def scan(mesh: trimesh.Trimesh, rng: np.random.Generator, noise: float = NOISE_M
     """About 10K points: rays from ``SENSOR`` through a randomly shifted 106 x 106 pixel grid
     (16 deg field of view), hits moved along the ray by Gaussian depth noise."""
     scene = o3d.t.geometry.RaycastingScene()
-    legacy = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(mesh.vertices), o3d.utility.Vector3iVector(mesh.faces))
+    legacy = o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(mesh.vertices), o3d.utility.Vector3iVector(mesh.faces)
+    )
     scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(legacy))
     forward = (LOOK_AT - SENSOR) / np.linalg.norm(LOOK_AT - SENSOR)
     right = np.cross(forward, [0.0, 0.0, 1.0])

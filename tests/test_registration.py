@@ -36,7 +36,11 @@ DEVIATIONS = np.array([1.0, -0.4, 0.3])
 
 def cut(mesh: trimesh.Trimesh, planes: np.ndarray) -> trimesh.Trimesh:
     """``mesh`` with the removed side ``n.p > z`` of every plane ``(K, 3)`` cut away (exact CSG)."""
-    solid = mf.Manifold(mf.Mesh(vert_properties=np.asarray(mesh.vertices, np.float32), tri_verts=np.asarray(mesh.faces, np.uint32)))
+    solid = mf.Manifold(
+        mf.Mesh(
+            vert_properties=np.asarray(mesh.vertices, np.float32), tri_verts=np.asarray(mesh.faces, np.uint32)
+        )
+    )
     for plane in np.atleast_2d(planes):
         n, z = action_to_plane(plane)
         solid = solid.trim_by_plane(tuple(-n), -float(z))
@@ -46,7 +50,9 @@ def cut(mesh: trimesh.Trimesh, planes: np.ndarray) -> trimesh.Trimesh:
 
 def raycasting_scene(mesh: trimesh.Trimesh) -> o3d.t.geometry.RaycastingScene:
     scene = o3d.t.geometry.RaycastingScene()
-    legacy = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(mesh.vertices), o3d.utility.Vector3iVector(mesh.faces))
+    legacy = o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(mesh.vertices), o3d.utility.Vector3iVector(mesh.faces)
+    )
     scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(legacy))
     return scene
 
@@ -108,7 +114,11 @@ def test_reference_samples_the_surface_with_outward_normals(
     # Divergence theorem: the surface integral of n.p is 3 V; inward normals would give -3 V.
     flux = np.mean(np.einsum("ij,ij->i", reference.points, reference.normals)) * initial.area
     assert flux == pytest.approx(3.0 * initial.volume, rel=0.01)
-    off = raycasting_scene(initial).compute_distance(o3d.core.Tensor(reference.points[::50].astype(np.float32))).numpy()
+    off = (
+        raycasting_scene(initial)
+        .compute_distance(o3d.core.Tensor(reference.points[::50].astype(np.float32)))
+        .numpy()
+    )
     assert off.max() < 1e-3  # Open3D computes distances in float32
     again = ReferenceSurface(initial)
     np.testing.assert_array_equal(again.points, reference.points)

@@ -24,7 +24,10 @@ STAGES: dict[str, tuple[str, str]] = {
     "report": ("pipeline.stages.report", "Build reports/report.html and its Markdown twin."),
     "render": ("pipeline.stages.render", "Draw an object or a saved cloud as a PNG."),
     "bench": ("pipeline.stages.bench", "Time one MPC planning step: fast exact cost vs brute force."),
-    "record": ("pipeline.stages.record", "Grind a session on the virtual robot cell and write it as a ROS bag."),
+    "record": (
+        "pipeline.stages.record",
+        "Grind a session on the virtual robot cell and write it as a ROS bag.",
+    ),
     "ingest": ("pipeline.stages.ingest", "Read grinding-cell recordings (ROS bags) into the step table."),
     "train": ("pipeline.stages.train", "Train a CSDM on ingested recordings."),
     "plan": ("pipeline.stages.plan", "The next cutting surface for a scanned workpiece."),

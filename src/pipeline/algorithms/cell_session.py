@@ -25,6 +25,9 @@ from pipeline.sim.robot_cell import RobotCell
 from pipeline.sim.scanner import Scan, visible_cloud
 from pipeline.types import Cloud, FloatArray
 
+TRUE_FEATURES = ("V", "A", "w", "h", "d")
+"""Names of :attr:`pipeline.sim.robot_cell.CellStep.true_features` in the truth file."""
+
 SESSION_START_NS = 1_767_225_600 * 10**9
 """Recordings start at 2026-01-01T00:00:00Z: a fixed clock makes a recording reproducible."""
 
@@ -109,7 +112,9 @@ def record_session(
 
     def take(scan: Scan) -> None:
         scans.append(ScanMsg(_ns(clock), frame_id, scan.points.copy()))
-        scan_truth.append({"stamp_s": clock, "pose_error": scan.pose_error.tolist(), "points": len(scan.points)})
+        scan_truth.append(
+            {"stamp_s": clock, "pose_error": scan.pose_error.tolist(), "points": len(scan.points)}
+        )
 
     def true_error() -> float:
         return float(chamfer(visible_cloud(cell.mesh(), cell.scanner, n_points), visible_target))
@@ -123,7 +128,9 @@ def record_session(
     for t in range(1, steps + 1):
         decision = policy.act(obs.state, rng)
         clock += COMMAND_DELAY_S
-        commands.append(CommandMsg(_ns(clock), frame_id, np.asarray(decision.action, dtype=np.float64).copy()))
+        commands.append(
+            CommandMsg(_ns(clock), frame_id, np.asarray(decision.action, dtype=np.float64).copy())
+        )
         result = cell.step(decision.action)
         contact = clock + APPROACH_S
         if len(result.wrench_t_s):
@@ -142,7 +149,7 @@ def record_session(
             "z_cmd_mm": float(result.commanded[2]), "z_actual_mm": float(result.actual[2]),
             "deviation_mm": float(result.deviation_mm), "protective_stop": bool(result.protective_stop),
             "normal_force_n": float(result.normal_force_n), "overcut": bool(result.overcut),
-            "true_features": dict(zip(("V", "A", "w", "h", "d"), map(float, result.true_features), strict=True)),
+            "true_features": dict(zip(TRUE_FEATURES, map(float, result.true_features), strict=True)),
             "shape_error": rows_error[-1], "predicted_shape_error": float(decision.predicted_shape_error),
             "predicted_deviation_mm": float(decision.predicted_deviation),
         })  # fmt: skip

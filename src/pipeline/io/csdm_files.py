@@ -42,5 +42,7 @@ def read_csdm_folder(path: str | Path) -> CSDM:
     try:
         pipeline = skops.io.load(model_file, trusted=trusted)
     except Exception as exc:  # skops raises several types for a missing, corrupt or untrusted file
-        raise InputError(f"the GP could not be read ({type(exc).__name__}: {str(exc)[:120]})", model_file) from None
+        raise InputError(
+            f"the GP could not be read ({type(exc).__name__}: {str(exc)[:120]})", model_file
+        ) from None
     return CSDM.from_pipelines(inputs, [pipeline], None if stop is None else StopModel.from_dict(stop))

@@ -75,9 +75,11 @@ MIN_INLIER_HALF_WIDTH_MM = 0.03
 """Narrowest inlier window, so that a noise-free face (all ``n.p`` equal, MAD 0) keeps its
 float round-off and registration scatter."""
 
-MIN_CUT_FACE_POINTS = 50
-"""Fewest inliers that make a cut face: about 12 mm^2 at a 10K-point scan's 0.5 mm spacing,
-a small corner. Fewer is noise, a sliver or newly uncovered old surface: no face."""
+MIN_CUT_FACE_POINTS = 30
+"""Fewest inliers that make a cut face: about 3 mm^2 at a 10K-point scan's 0.3 mm spacing
+on object A, a corner grazed off (5 mm^3 removed). Fewer is noise, a sliver or newly
+uncovered old surface: no face. Simulated 30-step sessions on A found every face of 30
+or more inliers at the right offset and no face where nothing was cut."""
 
 PEAK_CONTRAST = 5.0
 """The peak's window must hold this many times the candidates that a uniform spread of the
@@ -274,7 +276,9 @@ def _density_peak(h: FloatArray, lo: float, hi: float) -> float:
     """Mode of a Gaussian kernel density of ``h`` ``(n,)`` over ``[lo, hi]``."""
     n_bins = max(int(np.ceil((hi - lo) / HISTOGRAM_BIN_MM)), 1)
     counts, edges = np.histogram(h, bins=n_bins, range=(lo, hi))
-    density = gaussian_filter1d(counts.astype(np.float64), PEAK_BANDWIDTH_MM / HISTOGRAM_BIN_MM, mode="constant")
+    density = gaussian_filter1d(
+        counts.astype(np.float64), PEAK_BANDWIDTH_MM / HISTOGRAM_BIN_MM, mode="constant"
+    )
     i = int(np.argmax(density))
     return float(0.5 * (edges[i] + edges[i + 1]))
 

@@ -39,9 +39,9 @@ from pipeline.geometry.gcm import cut_heights
 from pipeline.types import Actions, BoolArray, Cloud, FloatArray
 
 REFERENCE_POINTS = 50_000
-"""Samples of the CAD surface. On object A (5523 mm^2) they lie about 0.33 mm apart, closer
-than a 10K-point scan's 0.5 mm, so every scan point has a sample within the finest
-correspondence distance; the reference builds in about 20 ms."""
+"""Samples of the CAD surface. On object A (5523 mm^2) they lie about 0.33 mm apart
+(sqrt(area / N)), so a scan point on the surface has a sample within the fine stage's
+0.5 mm reach (fitness 0.999 measured); sampling and the KD-tree take about 40 ms."""
 
 REFERENCE_SEED = 0
 """Seed of the area-weighted surface sampling: the same mesh gives the same reference, bit
@@ -59,7 +59,8 @@ ICP_STAGES_MM: tuple[float, ...] = (2.0, 0.5)
 displacement of the pose error (0.81 mm), so every scan point finds its surface at the
 start; the last is 1.5 times the reference spacing, so a noisy scan point always has a
 sample in reach while points more than 0.5 mm off the surface are left out. A middle stage
-(1 mm) changed nothing measurable and costs a KD-tree build (15 ms) per scan."""
+(1 mm) changed no error by 0.0001 mm on object A and costs about 30 ms a scan (Open3D
+builds the target's KD-tree at every stage)."""
 
 TUKEY_FRACTION = 0.25
 """Tukey's biweight constant k of a stage, as a fraction of its correspondence distance:
@@ -68,21 +69,24 @@ the coarse stage (k = 0.5 mm) and rejects the odd point near a cut edge."""
 
 TUKEY_MIN_MM = 0.15
 """Smallest Tukey constant, that of the fine stage: 3 sigma of the worst depth noise
-(0.05 mm). Every noise residual keeps most of its weight, while a point on a cut face that
-slipped under the margin, 0.2 mm or more off the CAD surface, gets none. Measured on
-object A with 5 % of the scan on such a face: half the error of k = 0.5 mm."""
+(0.05 mm), so noise residuals keep most of their weight while a point 0.2 mm or more off
+the CAD surface (on a cut face that slipped under the margin) gets none. Measured on object
+A with a cut 1.5 mm deeper than commanded, a 0.5 mm margin and 5 % outliers (six scans):
+largest point error 0.015 mm, against 0.029 mm with k = 0.25 mm and 0.096 mm with k at the
+full correspondence distance."""
 
 ICP_MAX_ITERATIONS = 30
-"""Iterations per stage at most. Point-to-plane ICP from a sub-millimetre error converges
-to 1e-7 relative change in 5 to 15 iterations; the cap only bounds a bad case."""
+"""Iterations per stage at most. From the sensor's pose error, point-to-plane ICP reaches
+``ICP_RELATIVE_CHANGE`` in 5 to 8 iterations of the coarse stage and 3 to 4 of the fine one
+(object A); the cap only bounds a bad case."""
 
 ICP_RELATIVE_CHANGE = 1e-7
 """A stage stops when fitness and rmse change by less than this relative amount."""
 
 MIN_UNTOUCHED_POINTS = 200
 """Fewest untouched scan (and reference) points to register on. Six degrees of freedom need
-points on surfaces with at least three independent normals; 200 noisy points pin a
-0.05 mm noise down to about 0.005 mm, and fewer usually means one face only."""
+points on surfaces with at least three independent normals, and 200 points average a
+0.05 mm noise down to about 0.004 mm; fewer leave too little surface to trust either."""
 
 MAX_CORRECTION_MM = 3.0
 """A larger displacement of any scan point is divergence, not the sensor's pose error
@@ -93,8 +97,8 @@ MAX_CORRECTION_DEG = 3.0
 
 MAX_RMSE_MM = 0.25
 """Largest point-to-plane rms residual of a good fit: five times the worst depth noise
-(0.05 mm). A fit onto the wrong surface leaves residuals of the order of the
-correspondence distance (0.5 mm)."""
+(0.05 mm; a good fit measures 0.04 mm). A fit that slid onto the wrong faces leaves
+residuals of the order of the correspondence distance (0.5 mm)."""
 
 MIN_FITNESS = 0.3
 """Fewest untouched scan points, as a fraction, that must lie within the finest

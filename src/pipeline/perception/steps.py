@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -267,7 +268,7 @@ def csdm_table(steps: pd.DataFrame, inputs: Sequence[str]) -> pd.DataFrame:
     return data
 
 
-def summarize_table(steps: pd.DataFrame) -> dict[str, object]:
+def summarize_table(steps: pd.DataFrame) -> dict[str, Any]:
     """Counts and deviation statistics of a step table (the summary ``grind ingest`` prints)."""
     usable = steps[steps["usable"].astype(bool)]
     dev = usable.loc[~usable["protective_stop"].astype(bool), "deviation_mm"].dropna().to_numpy()

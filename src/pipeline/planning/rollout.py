@@ -215,8 +215,10 @@ class RolloutEvaluator:
         seq = _check_sequences(sequences)
         normals = plane_frames(seq)[..., 2, :]  # (K, H, 3)
         # One horizon step at a time: (K, Do) dot products, not (K, H, Do).
-        support = np.stack([(normals[:, tau] @ self.overcut_target.T).max(axis=1) for tau in range(seq.shape[1])], 1)
-        wider = rollout.overcut | (support > seq[..., 2] + rollout.deviation)
+        support = np.stack(
+            [(normals[:, tau] @ self.overcut_target.T).max(axis=1) for tau in range(seq.shape[1])], 1
+        )
+        wider = rollout.overcut.astype(bool) | (support > seq[..., 2] + rollout.deviation)
         return _assemble(
             rollout.chamfer, wider.astype(np.float64), rollout.variance, rollout.deviation,
             rollout.features, rollout.stop, eta, self.penalties,

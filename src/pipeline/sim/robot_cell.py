@@ -36,7 +36,6 @@ from dataclasses import dataclass
 import manifold3d as mf
 import numpy as np
 import trimesh
-
 from scipy.optimize import brentq
 
 from pipeline.config import check_range
@@ -367,7 +366,9 @@ class RobotCell:
             cut = commanded.copy()
             cut[2] += dz
             r = self.workpiece.removal(cut)
-            return float(self.model.normal_force(r.mean_depth_mm, r.contact_area_mm2)) if r.contact else 0.0
+            if not r.contact:
+                return 0.0
+            return float(self.model.normal_force(np.asarray(r.mean_depth_mm), np.asarray(r.contact_area_mm2)))
 
         dz = float(brentq(lambda x: k * x - force(x), 0.0, removal.depth_mm, xtol=SETTLE_TOL_MM))
         return dz, k * dz

@@ -7,7 +7,6 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-
 from typing import TYPE_CHECKING
 
 import trimesh
@@ -49,7 +48,9 @@ class RecordingConfig:
     def validate(self) -> None:
         for key in ("scan_topic", "command_topic", "wrench_topic", "stop_topic"):
             if not getattr(self, key).startswith("/"):
-                raise ValueError(f"recording.{key} must be an absolute topic name, got {getattr(self, key)!r}")
+                raise ValueError(
+                    f"recording.{key} must be an absolute topic name, got {getattr(self, key)!r}"
+                )
         if not self.frame_id:
             raise ValueError("recording.frame_id must not be empty")
         check_range("recording.force_limit_n", self.force_limit_n, 1e-6)
@@ -134,7 +135,9 @@ class CellPlanningConfig:
         lo, hi = self.random_volume_range_mm
         check_range("cell_planning.random_volume_range_mm[0]", lo, 0.0)
         if hi <= lo:
-            raise ValueError(f"cell_planning.random_volume_range_mm must be [lo, hi] with lo < hi, got {[lo, hi]}")
+            raise ValueError(
+                f"cell_planning.random_volume_range_mm must be [lo, hi] with lo < hi, got {[lo, hi]}"
+            )
         check_range("cell_planning.finish_improvement_mm2", self.finish_improvement_mm2, 0.0)
 
 
@@ -160,11 +163,21 @@ def cell_planner(
         visible = visible_cloud(meshes.target, scanner, n_points)
         visible_initial = visible_cloud(meshes.initial, scanner, n_points)
     except ValueError as exc:
-        raise InputError(f"the scanner sees too little of object {meshes.name} ({exc})", meshes.target_path) from None
+        raise InputError(
+            f"the scanner sees too little of object {meshes.name} ({exc})", meshes.target_path
+        ) from None
     targets = CellTargets(visible, obj.target, float(chamfer(visible_initial, visible)))
     evaluator = RolloutEvaluator(
-        visible, mpc_cfg.overcut_penalty, mpc_cfg.backend, stop_penalty=mpc_cfg.stop_penalty, overcut_target=obj.target
+        visible,
+        mpc_cfg.overcut_penalty,
+        mpc_cfg.backend,
+        stop_penalty=mpc_cfg.stop_penalty,
+        overcut_target=obj.target,
     )
-    optimizer = make_optimizer(mpc_cfg.optimizer, mpc_cfg.n_samples, mpc_cfg.cem_iterations, mpc_cfg.cem_elite_frac)
-    mpc = MPC(evaluator, optimizer, obj.lower, obj.upper, mpc_cfg.horizon, alpha, beta, targets.reference_error)
+    optimizer = make_optimizer(
+        mpc_cfg.optimizer, mpc_cfg.n_samples, mpc_cfg.cem_iterations, mpc_cfg.cem_elite_frac
+    )
+    mpc = MPC(
+        evaluator, optimizer, obj.lower, obj.upper, mpc_cfg.horizon, alpha, beta, targets.reference_error
+    )
     return mpc, targets

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import typer
+from rich.progress import TaskID
 
 from pipeline.config import load_section
 from pipeline.errors import InputError
@@ -42,7 +43,9 @@ def read_truth(paths: list[Path]) -> dict[str, pd.DataFrame]:
         except FileNotFoundError:
             raise InputError("truth file not found", path) from None
         except (json.JSONDecodeError, KeyError, TypeError, ValueError):
-            raise InputError("not a truth file of `grind record` (needs 'session' and 'steps')", path) from None
+            raise InputError(
+                "not a truth file of `grind record` (needs 'session' and 'steps')", path
+            ) from None
     return truth
 
 
@@ -69,7 +72,12 @@ def accuracy(table: pd.DataFrame, truth: dict[str, pd.DataFrame]) -> dict[str, A
         errors += list(np.abs(joined.loc[ok, "deviation_mm"] - joined.loc[ok, "deviation_mm_true"]))
     err = np.asarray(errors, dtype=np.float64)
     stats = (
-        {"median": float(np.median(err)), "p95": float(np.percentile(err, 95)), "max": float(err.max()), "n": len(err)}
+        {
+            "median": float(np.median(err)),
+            "p95": float(np.percentile(err, 95)),
+            "max": float(err.max()),
+            "n": len(err),
+        }
         if err.size
         else {"n": 0}
     )
@@ -85,7 +93,8 @@ def _print_summary(summary: dict[str, Any], out: Path) -> None:
     )
     if dev:
         console.print(
-            f"ingest: deviation {dev['mean']:+.3f} ± {dev['std']:.3f} mm (min {dev['min']:+.3f}, max {dev['max']:+.3f})"
+            f"ingest: deviation {dev['mean']:+.3f} ± {dev['std']:.3f} mm "
+            f"(min {dev['min']:+.3f}, max {dev['max']:+.3f})"
         )
     for line in summary["problems"]:
         console.print(f"ingest: unusable: {line}")
@@ -107,7 +116,9 @@ def command(
     object_name: str = typer.Option(..., "--object", help="The workpiece's object (params.yaml `objects`)."),
     params: Path = typer.Option(Path("params.yaml"), help="Params file (objects and `recording`)."),
     out: Path = typer.Option(Path("data/ingest/steps.parquet"), help="Step table to write (Parquet)."),
-    summary_out: Path | None = typer.Option(None, "--summary", help="Summary JSON (default: OUT with .json)."),
+    summary_out: Path | None = typer.Option(
+        None, "--summary", help="Summary JSON (default: OUT with .json)."
+    ),
     truth: list[Path] = typer.Option([], help="Truth side files of `grind record`, to measure accuracy."),
     timing: Path | None = typer.Option(None, help=TIMING_HELP),
 ) -> None:
@@ -126,11 +137,13 @@ def command(
                 failed += 1
                 continue
             task = bar.add_task(f"ingest {session.name}", total=max(len(session.commands), 1))
-            tables.append(
-                ingest_session(session, reference, cfg.settings, lambda i, n, t=task: bar.update(t, completed=i))
-            )
+
+            def on_step(done: int, total: int, task: TaskID = task) -> None:
+                bar.update(task, completed=done)
+
+            tables.append(ingest_session(session, reference, cfg.settings, on_step))
     table = pd.concat(tables, ignore_index=True) if tables else pd.DataFrame(columns=list(STEP_TABLE_COLUMNS))
-    summary = summarize_table(table) if tables else {"sessions": 0, "steps": 0, "usable": 0}
+    summary: dict[str, Any] = summarize_table(table) if tables else {"sessions": 0, "steps": 0, "usable": 0}
     summary["unreadable_bags"] = failed
     if truths and tables:
         summary["accuracy"] = accuracy(table, truths)

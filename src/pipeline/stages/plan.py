@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import typer
@@ -24,26 +25,33 @@ from pipeline.stages.cell_setup import CellPlanningConfig, RecordingConfig, cell
 from pipeline.stages.common import console, fail_cleanly
 from pipeline.types import FloatArray
 
+if TYPE_CHECKING:
+    from pipeline.models.csdm import CSDM
+
 CLOUD_SUFFIXES = (".ply", ".pcd", ".xyz", ".pts")
 MIN_EXTENT_MM = 2.0
 """A scan narrower than this in every direction is not a workpiece in mm (a scan saved in
 metres is 1000 times smaller)."""
 
 
-def load_model(uri: str):  # type: ignore[no-untyped-def]
+def load_model(uri: str) -> CSDM:
     """A CSDM from ``models:/NAME@ALIAS`` or a model folder; a missing or corrupt one is one line."""
     if not uri.startswith("models:/"):
         from pipeline.io.csdm_files import read_csdm_folder
 
         if not (Path(uri) / "MLmodel").is_file():
-            raise InputError("no MLflow model here (expected a folder with an MLmodel file, or models:/NAME@ALIAS)", uri)
+            raise InputError(
+                "no MLflow model here (expected a folder with an MLmodel file, or models:/NAME@ALIAS)", uri
+            )
         return read_csdm_folder(uri)
     from pipeline.tracking import load_csdm
 
     try:
         return load_csdm(uri)
     except Exception as exc:  # MLflow and skops raise many types for a bad model
-        raise InputError(f"the CSDM could not be loaded ({type(exc).__name__}: {str(exc)[:160]})", uri) from None
+        raise InputError(
+            f"the CSDM could not be loaded ({type(exc).__name__}: {str(exc)[:160]})", uri
+        ) from None
 
 
 def read_scan(path: Path, cfg: RecordingConfig) -> tuple[FloatArray, FloatArray]:
@@ -55,7 +63,9 @@ def read_scan(path: Path, cfg: RecordingConfig) -> tuple[FloatArray, FloatArray]
         points = read_cloud(path)
         extent = float(np.ptp(points, axis=0).max())
         if extent < MIN_EXTENT_MM:
-            raise InputError(f"the scan spans only {extent:.3g} mm: scans are read in mm (saved in metres?)", path)
+            raise InputError(
+                f"the scan spans only {extent:.3g} mm: scans are read in mm (saved in metres?)", path
+            )
         return points, np.zeros((0, 3))
     session = read_session([path], cfg.topics)
     good = [s for s in session.scans if s.points_mm is not None and not s.problem]
@@ -76,7 +86,9 @@ def command(
     scan: Path = typer.Option(..., help="A PLY/PCD scan (mm, workpiece frame) or a bag (its last scan)."),
     object_name: str = typer.Option(..., "--object", help="The workpiece (params.yaml `objects`)."),
     model: str = typer.Option(..., help="The CSDM: models:/NAME@ALIAS or a model folder."),
-    params: Path = typer.Option(Path("params.yaml"), help="Params file (objects, mpc, cell_planning, scanner)."),
+    params: Path = typer.Option(
+        Path("params.yaml"), help="Params file (objects, mpc, cell_planning, scanner)."
+    ),
     clouds_dir: Path = typer.Option(Path("data/clouds"), help="Output folder of `grind prepare`."),
     seed: int = typer.Option(0, help="Seed of the planner's draws."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
@@ -100,8 +112,12 @@ def command(
     try:
         seen = observe(points, ReferenceSurface(meshes.initial), done, rec_cfg.state_points)
     except ValueError as exc:
-        raise InputError(f"the scan could not be registered onto {meshes.initial_path.name} ({exc})", scan) from None
-    mpc, targets = cell_planner(meshes, obj, scanner, mpc_cfg, plan_cfg.alpha, plan_cfg.beta, rec_cfg.state_points)
+        raise InputError(
+            f"the scan could not be registered onto {meshes.initial_path.name} ({exc})", scan
+        ) from None
+    mpc, targets = cell_planner(
+        meshes, obj, scanner, mpc_cfg, plan_cfg.alpha, plan_cfg.beta, rec_cfg.state_points
+    )
     cut = plan_next_cut(
         seen.state, mpc, deviation, targets.full, plan_cfg.finish_improvement_mm2, np.random.default_rng(seed)
     )
@@ -119,12 +135,15 @@ def command(
         print(json.dumps(answer))
         return
     if cut.finished:
-        console.print(f"plan: finished (shape error {cut.shape_error_now:.4f} mm^2; no plane lowers it further)")
+        console.print(
+            f"plan: finished (shape error {cut.shape_error_now:.4f} mm^2; no plane lowers it further)"
+        )
         return
     roll, pitch, z = cut.action
     console.print(
         f"plan: next cut roll {roll:+.2f} deg, pitch {pitch:+.2f} deg, z {z:.3f} mm\n"
-        f"plan: predicted deviation {cut.predicted_deviation_mm:+.3f} ± {cut.predicted_deviation_std_mm:.3f} mm, "
+        f"plan: predicted deviation {cut.predicted_deviation_mm:+.3f} "
+        f"± {cut.predicted_deviation_std_mm:.3f} mm, "
         f"stop probability {cut.stop_probability:.3f}\n"
         f"plan: shape error {cut.shape_error_now:.4f} -> {cut.predicted_shape_error:.4f} mm^2, "
         f"{'safe from over-cutting' if cut.overcut_safe else 'NOT safe from over-cutting'} "

@@ -13,6 +13,7 @@ the scans' pose errors) goes to a side file (``--truth``, default ``<out>.truth.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import typer
@@ -23,6 +24,10 @@ from pipeline.io.atomic import write_json_atomic
 from pipeline.io.bags import write_session
 from pipeline.stages.cell_setup import CellPlanningConfig, RecordingConfig, cell_planner, load_object_meshes
 from pipeline.stages.common import TIMING_HELP, console, fail_cleanly, progress, records_time
+
+if TYPE_CHECKING:
+    from pipeline.algorithms.next_cut import Observation
+    from pipeline.models.csdm import CSDM
 
 METHODS = ("Random", "Geometric", "Proposed")
 FORMATS = ("ros1", "ros2-sqlite3", "ros2-mcap")
@@ -57,7 +62,6 @@ def command(
     from pipeline.sim.robot_cell import RobotCell, RobotCellModel
     from pipeline.sim.scanner import ScannerModel
     from pipeline.stages.shared import MPCConfig, generators, load_prepared
-    from pipeline.tracking import load_csdm
 
     if method not in METHODS:
         raise InputError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
@@ -75,7 +79,9 @@ def command(
     n_steps = plan_cfg.steps if steps is None else steps
     if n_steps < 1:
         raise InputError(f"--steps must be at least 1, got {n_steps}")
-    mpc, targets = cell_planner(meshes, obj, scanner, mpc_cfg, plan_cfg.alpha, plan_cfg.beta, rec_cfg.state_points)
+    mpc, targets = cell_planner(
+        meshes, obj, scanner, mpc_cfg, plan_cfg.alpha, plan_cfg.beta, rec_cfg.state_points
+    )
     policy: Policy
     if method == "Random":
         policy = RandomVolumePolicy(obj.lower, obj.upper, obj.target, plan_cfg.random_volume_range_mm)
@@ -86,11 +92,13 @@ def command(
     cell = RobotCell(meshes.initial, meshes.target, cell_cfg, scanner, cell_rng)
     reference = ReferenceSurface(meshes.initial)
 
-    def observe_scan(points: np.ndarray, done: np.ndarray):  # type: ignore[no-untyped-def]
+    def observe_scan(points: np.ndarray, done: np.ndarray) -> Observation:
         try:
             return observe(points, reference, done, rec_cfg.state_points)
         except ValueError as exc:
-            raise InputError(f"a scan of the cell could not be registered ({exc})", meshes.initial_path) from None
+            raise InputError(
+                f"a scan of the cell could not be registered ({exc})", meshes.initial_path
+            ) from None
 
     name = out.name.removesuffix(".bag")
     with progress() as bar:
@@ -110,11 +118,12 @@ def command(
     stops = sum(r["protective_stop"] for r in rows)
     console.print(
         f"record: {method} on {object_name}, {len(rows)} steps ({stops} protective stops), shape error "
-        f"{recorded.truth['initial_shape_error']:.3f} -> {rows[-1]['shape_error']:.3f} -> {out} ({fmt}), truth {truth_path}"
+        f"{recorded.truth['initial_shape_error']:.3f} -> {rows[-1]['shape_error']:.3f} -> {out} ({fmt}), "
+        f"truth {truth_path}"
     )
 
 
-def _load_model(uri: str | None):  # type: ignore[no-untyped-def]
+def _load_model(uri: str | None) -> CSDM:
     from pipeline.stages.plan import load_model
 
     assert uri is not None

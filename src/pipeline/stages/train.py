@@ -79,7 +79,8 @@ def command(
         raise InputError(f"--inputs must name columns of {list(INPUT_COLUMNS)}, got {list(names)}")
     table = read_step_tables(tables)
     with tracking.stage_run(
-        "train", f"train-{out.name}", {"csdm": as_dict(cfg), "inputs": list(names), "tables": [str(t) for t in tables]},
+        "train", f"train-{out.name}",
+        {"csdm": as_dict(cfg), "inputs": list(names), "tables": [str(t) for t in tables]},
         {"method": "Proposed", "source": "recordings"},
     ):  # fmt: skip
         csdm, data = fit_from_tables(table, names, cfg, np.random.default_rng(seed), tables[0])
