@@ -36,7 +36,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from pipeline.geometry.gcm import cut_heights
-from pipeline.types import Actions, BoolArray, Cloud, FloatArray
+from pipeline.types import Actions, BoolArray, Cloud, FloatArray, IntArray
 
 REFERENCE_POINTS = 50_000
 """Samples of the CAD surface. On object A (5523 mm^2) they lie about 0.33 mm apart
@@ -155,6 +155,8 @@ class ReferenceSurface:
         Samples on the surface, mm, object frame.
     normals : (R, 3) float
         Outward unit normals: the normal of the face each sample lies on.
+    faces : (R,) int
+        Index of the mesh face each sample lies on.
     tree : scipy.spatial.cKDTree
         KD-tree over ``points``.
     """
@@ -166,8 +168,9 @@ class ReferenceSurface:
             raise ValueError("the reference mesh has no surface")
         points, faces = trimesh.sample.sample_surface(mesh, n_points, seed=seed)
         self.points: Cloud = np.ascontiguousarray(points, dtype=np.float64)
-        self.normals: FloatArray = np.ascontiguousarray(mesh.face_normals[faces], dtype=np.float64)
-        for array in (self.points, self.normals):
+        self.faces: IntArray = np.asarray(faces, dtype=np.int64)
+        self.normals: FloatArray = np.ascontiguousarray(mesh.face_normals[self.faces], dtype=np.float64)
+        for array in (self.points, self.normals, self.faces):
             array.flags.writeable = False
         self.tree = cKDTree(self.points)
 

@@ -181,3 +181,38 @@ def cell_planner(
         evaluator, optimizer, obj.lower, obj.upper, mpc_cfg.horizon, alpha, beta, targets.reference_error
     )
     return mpc, targets
+
+
+@dataclass(frozen=True)
+class CellSetup:
+    """Everything ``grind plan`` and ``grind record`` read for one object: the sections
+    ``recording``, ``cell_planning``, ``scanner``, ``mpc``, the meshes and the prepared clouds."""
+
+    recording: RecordingConfig
+    planning: CellPlanningConfig
+    scanner: ScannerModel
+    mpc_cfg: MPCConfig
+    meshes: ObjectMeshes
+    obj: PreparedObject
+
+    @classmethod
+    def load(cls, params: Path, clouds_dir: Path, name: str) -> CellSetup:
+        from pipeline.config import load_section
+        from pipeline.sim.scanner import ScannerModel
+        from pipeline.stages.shared import MPCConfig, load_prepared
+
+        return cls(
+            load_section(params, "recording", RecordingConfig),
+            load_section(params, "cell_planning", CellPlanningConfig),
+            load_section(params, "scanner", ScannerModel),
+            load_section(params, "mpc", MPCConfig),
+            load_object_meshes(params, name),
+            load_prepared(clouds_dir, name),
+        )
+
+    def planner(self) -> tuple[MPC, CellTargets]:
+        """:func:`cell_planner` on these settings."""
+        p = self.planning
+        return cell_planner(
+            self.meshes, self.obj, self.scanner, self.mpc_cfg, p.alpha, p.beta, self.recording.state_points
+        )

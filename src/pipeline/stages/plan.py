@@ -19,9 +19,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 import typer
 
-from pipeline.config import load_section
 from pipeline.errors import InputError
-from pipeline.stages.cell_setup import CellPlanningConfig, RecordingConfig, cell_planner, load_object_meshes
+from pipeline.stages.cell_setup import CellSetup, RecordingConfig
 from pipeline.stages.common import console, fail_cleanly
 from pipeline.types import FloatArray
 
@@ -97,16 +96,10 @@ def command(
     """Plan the next cutting surface for a scanned workpiece."""
     from pipeline.algorithms.next_cut import observe, plan_next_cut
     from pipeline.perception.registration import ReferenceSurface
-    from pipeline.sim.scanner import ScannerModel
-    from pipeline.stages.shared import MPCConfig, load_prepared
 
     started = time.perf_counter()
-    rec_cfg = load_section(params, "recording", RecordingConfig)
-    plan_cfg = load_section(params, "cell_planning", CellPlanningConfig)
-    scanner = load_section(params, "scanner", ScannerModel)
-    mpc_cfg = load_section(params, "mpc", MPCConfig)
-    meshes = load_object_meshes(params, object_name)
-    obj = load_prepared(clouds_dir, object_name)
+    setup = CellSetup.load(params, clouds_dir, object_name)
+    rec_cfg, plan_cfg, meshes, obj = setup.recording, setup.planning, setup.meshes, setup.obj
     deviation = load_model(model)
     points, done = read_scan(scan, rec_cfg)
     try:
@@ -115,9 +108,7 @@ def command(
         raise InputError(
             f"the scan could not be registered onto {meshes.initial_path.name} ({exc})", scan
         ) from None
-    mpc, targets = cell_planner(
-        meshes, obj, scanner, mpc_cfg, plan_cfg.alpha, plan_cfg.beta, rec_cfg.state_points
-    )
+    mpc, targets = setup.planner()
     cut = plan_next_cut(
         seen.state, mpc, deviation, targets.full, plan_cfg.finish_improvement_mm2, np.random.default_rng(seed)
     )

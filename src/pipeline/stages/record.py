@@ -22,7 +22,7 @@ from pipeline.config import as_dict, load_section
 from pipeline.errors import InputError
 from pipeline.io.atomic import write_json_atomic
 from pipeline.io.bags import write_session
-from pipeline.stages.cell_setup import CellPlanningConfig, RecordingConfig, cell_planner, load_object_meshes
+from pipeline.stages.cell_setup import CellSetup
 from pipeline.stages.common import TIMING_HELP, console, fail_cleanly, progress, records_time
 
 if TYPE_CHECKING:
@@ -60,8 +60,7 @@ def command(
     from pipeline.models.deviation import ZeroDeviation
     from pipeline.perception.registration import ReferenceSurface
     from pipeline.sim.robot_cell import RobotCell, RobotCellModel
-    from pipeline.sim.scanner import ScannerModel
-    from pipeline.stages.shared import MPCConfig, generators, load_prepared
+    from pipeline.stages.shared import generators
 
     if method not in METHODS:
         raise InputError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
@@ -69,19 +68,19 @@ def command(
         raise InputError(f"--format must be one of {', '.join(FORMATS)}, got {fmt!r}")
     if method == "Proposed" and model is None:
         raise InputError("--method Proposed needs --model (models:/NAME@ALIAS or a model folder)")
-    rec_cfg = load_section(params, "recording", RecordingConfig)
-    plan_cfg = load_section(params, "cell_planning", CellPlanningConfig)
+    setup = CellSetup.load(params, clouds_dir, object_name)
     cell_cfg = load_section(params, "robot_cell", RobotCellModel)
-    scanner = load_section(params, "scanner", ScannerModel)
-    mpc_cfg = load_section(params, "mpc", MPCConfig)
-    meshes = load_object_meshes(params, object_name)
-    obj = load_prepared(clouds_dir, object_name)
+    rec_cfg, plan_cfg, scanner, meshes, obj = (
+        setup.recording,
+        setup.planning,
+        setup.scanner,
+        setup.meshes,
+        setup.obj,
+    )
     n_steps = plan_cfg.steps if steps is None else steps
     if n_steps < 1:
         raise InputError(f"--steps must be at least 1, got {n_steps}")
-    mpc, targets = cell_planner(
-        meshes, obj, scanner, mpc_cfg, plan_cfg.alpha, plan_cfg.beta, rec_cfg.state_points
-    )
+    mpc, targets = setup.planner()
     policy: Policy
     if method == "Random":
         policy = RandomVolumePolicy(obj.lower, obj.upper, obj.target, plan_cfg.random_volume_range_mm)
