@@ -151,3 +151,12 @@ def test_bad_input_raises(before: np.ndarray) -> None:
         fit_cut_plane(before, before, np.zeros(2))
     with pytest.raises(ValueError, match=r"\(N, 3\)"):
         fit_cut_plane(before[:, :2], before, np.zeros(3))
+
+
+def test_spread_new_points_are_no_face(initial: trimesh.Trimesh, before: np.ndarray) -> None:
+    # Nothing was cut, but 30 % of the scan after is clutter spread through the workpiece's box:
+    # many new points in the band, none of them a face.
+    rng = np.random.default_rng(9)
+    after = scan(initial, rng)
+    clutter = rng.uniform(after.min(axis=0), after.max(axis=0), (3 * len(after) // 10, 3))
+    assert fit_cut_plane(np.vstack([after, clutter]), before, np.array([0.0, 0.0, 18.0])) is None

@@ -114,12 +114,9 @@ def test_reference_samples_the_surface_with_outward_normals(
     # Divergence theorem: the surface integral of n.p is 3 V; inward normals would give -3 V.
     flux = np.mean(np.einsum("ij,ij->i", reference.points, reference.normals)) * initial.area
     assert flux == pytest.approx(3.0 * initial.volume, rel=0.01)
-    off = (
-        raycasting_scene(initial)
-        .compute_distance(o3d.core.Tensor(reference.points[::50].astype(np.float32)))
-        .numpy()
-    )
-    assert off.max() < 1e-3  # Open3D computes distances in float32
+    on_face = trimesh.triangles.closest_point(initial.triangles[reference.faces], reference.points)
+    np.testing.assert_allclose(on_face, reference.points, atol=1e-9)
+    np.testing.assert_array_equal(reference.normals, initial.face_normals[reference.faces])
     again = ReferenceSurface(initial)
     np.testing.assert_array_equal(again.points, reference.points)
     with pytest.raises(ValueError):

@@ -39,16 +39,16 @@ completed step (+8 mm) and 1 mm of margin. A protective stop leaves nearly the w
 commanded removal in place, so its face, if any, lies above this and the fit returns None."""
 
 NORMAL_NEIGHBOURS = 12
-"""Neighbours of each point of the scan before whose principal axes give its local normal
-and roughness: the fewest that average the depth noise down (a 12-point plane fit has
-about a third of the noise) while staying within about 1 mm on a 0.5 mm scan."""
+"""Neighbours (the point included) of each point of the scan before whose best-fit plane gives
+its local normal and roughness: enough for the plane to average the depth noise, few
+enough to stay within about 0.6 mm on a 0.3 mm scan, on one face."""
 
 NEW_SURFACE_SIGMAS = 6.0
 """A point of the scan after is new when it lies farther than this many noise sigmas from
 the surface before, along that surface's local normal. An old point's distance is the
 difference of two noisy samples, sigma times sqrt 2, so 6 sigma is 4.2 of its sigmas:
-about 3 old points in 100 000 are flagged (under one a scan), and a cut 0.3 mm deep (at
-0.05 mm noise) is seen."""
+about 3 old points in 100 000 are flagged (under one a scan), and a cut deeper than
+0.3 mm (at 0.05 mm noise; 0.18 mm at 0.03 mm) is seen."""
 
 NEW_SURFACE_MIN_TOL_MM = 0.1
 """Smallest normal tolerance, for nearly noise-free scans: the CAD tessellation's chord sag
@@ -75,11 +75,20 @@ MIN_INLIER_HALF_WIDTH_MM = 0.03
 """Narrowest inlier window, so that a noise-free face (all ``n.p`` equal, MAD 0) keeps its
 float round-off and registration scatter."""
 
+MAX_INLIER_HALF_WIDTH_MM = 0.3
+"""Widest inlier window: 3 sigma of twice the worst depth noise. Without a cap the clipped
+mean of points spread evenly would widen its window every round until it held them all."""
+
+MAX_FACE_SPREAD_MM = 0.15
+"""Largest robust spread of a face's inliers: three times the worst depth noise. Points
+spread evenly through the widest window have 1.4826 x 0.15 = 0.22 mm."""
+
 MIN_CUT_FACE_POINTS = 30
 """Fewest inliers that make a cut face: about 3 mm^2 at a 10K-point scan's 0.3 mm spacing
-on object A, a corner grazed off (5 mm^3 removed). Fewer is noise, a sliver or newly
-uncovered old surface: no face. Simulated 30-step sessions on A found every face of 30
-or more inliers at the right offset and no face where nothing was cut."""
+on object A, a corner grazed off. Fewer is noise, a sliver or newly uncovered old surface:
+no face. Measured on six simulated 30-step sessions on A (0.05 mm noise, pose errors,
+10 % protective stops): 70 faces fitted, all within 0.012 mm of the plane cut, none where
+nothing was cut; the 13 cuts missed removed 2.3 mm^3 or less each."""
 
 PEAK_CONTRAST = 5.0
 """The peak's window must hold this many times the candidates that a uniform spread of the
@@ -236,9 +245,10 @@ def fit_cut_plane(
     Returns
     -------
     PlaneFit, or None
-        None when no cut face is found: fewer than ``min_inliers`` inliers, or no peak
-        (``PEAK_CONTRAST``). The caller decides what that means (a protective stop, a plane
-        that missed the workpiece).
+        None when no cut face is found: fewer than ``min_inliers`` inliers, no peak
+        (``PEAK_CONTRAST``) or a spread too wide for a face (``MAX_FACE_SPREAD_MM``). The
+        caller decides what that means (a protective stop, a plane that missed the
+        workpiece).
     """
     cmd = np.asarray(commanded, dtype=np.float64)
     if cmd.shape != (3,):
@@ -258,9 +268,9 @@ def fit_cut_plane(
     peak = _density_peak(h, lo, hi)
     location, sigma, inliers = _clipped_location(h, peak)
     n_in = int(inliers.sum())
-    width = 2.0 * max(INLIER_SIGMAS * sigma, MIN_INLIER_HALF_WIDTH_MM)
+    width = 2.0 * _half_width(sigma)
     background = (len(h) - n_in) / max(hi - lo - width, width) * width
-    if n_in < min_inliers or n_in < PEAK_CONTRAST * background:
+    if n_in < min_inliers or n_in < PEAK_CONTRAST * background or sigma > MAX_FACE_SPREAD_MM:
         return None
     return PlaneFit(
         z_actual_mm=location,
@@ -293,13 +303,18 @@ def _clipped_location(h: FloatArray, peak: float, max_rounds: int = 20) -> tuple
             break
         centre = float(np.median(h[inliers]))
         sigma = 1.4826 * float(np.median(np.abs(h[inliers] - centre)))
-        half = max(INLIER_SIGMAS * sigma, MIN_INLIER_HALF_WIDTH_MM)
+        half = _half_width(sigma)
         updated = np.abs(h - centre) <= half
         location = float(np.mean(h[updated])) if updated.any() else centre
         if np.array_equal(updated, inliers):
             break
         inliers = updated
     return location, sigma, inliers
+
+
+def _half_width(sigma: float) -> float:
+    """Half-width of the inlier window for a robust sigma."""
+    return float(np.clip(INLIER_SIGMAS * sigma, MIN_INLIER_HALF_WIDTH_MM, MAX_INLIER_HALF_WIDTH_MM))
 
 
 def _cell_area(uv: FloatArray) -> float:
