@@ -1,4 +1,5 @@
-# The pipeline: prepare -> collect -> mbrl -> evaluate -> generalize -> report.
+# The pipeline: prepare -> collect -> mbrl -> evaluate -> generalize -> report, and beside it
+# the robot experiment: robot-collect -> robot-mbrl -> robot-evaluate (-> report).
 # Every stage is one `grind` command; paths live here and reach the code as arguments.
 # `dvc repro` runs it on params.yaml; `dvc exp run -S key=value` changes one setting.
 stages:
@@ -143,6 +144,120 @@ stages:
         - reports/curves/${item}.csv:
             cache: false
 
+  # The paper's robot experiment on the virtual robot cell: every session a bag, ingested.
+  robot-collect:
+    matrix:
+      seed: ${robot.seeds}
+    cmd: >-
+      grind robot-collect --params params.yaml --clouds-dir data/clouds --seed ${item.seed}
+      --bags-dir data/robot/collect/seed${item.seed} --out data/robot/collect/seed${item.seed}.parquet
+      --timing reports/timings/robot-collect-seed${item.seed}.json
+    deps:
+      - data/clouds
+      - src/pipeline/stages/robot_collect.py
+      - src/pipeline/stages/robot_config.py
+      - src/pipeline/algorithms/cell_lab.py
+      - src/pipeline/algorithms/cell_session.py
+      - src/pipeline/perception
+      - src/pipeline/io
+      - src/pipeline/sim
+      - src/pipeline/geometry
+    params:
+      - objects
+      - robot
+      - recording
+      - cell_planning
+      - robot_cell
+      - scanner
+      - mpc
+    outs:
+      - data/robot/collect/seed${item.seed}
+      - data/robot/collect/seed${item.seed}.parquet
+      - reports/timings/robot-collect-seed${item.seed}.json:
+          cache: false
+
+  robot-mbrl:
+    matrix:
+      seed: ${robot.seeds}
+      inputs: [6in, 2in]
+    cmd: >-
+      grind robot-mbrl --params params.yaml --clouds-dir data/clouds --seed ${item.seed} --inputs ${item.inputs}
+      --data data/robot/collect/seed${item.seed}.parquet --bags-dir data/robot/mbrl/${item.inputs}-seed${item.seed}
+      --out-dir models/robot/${robot.object}/${item.inputs}-seed${item.seed}
+      --curve reports/robot/mbrl/${item.inputs}-seed${item.seed}.json
+      --timing reports/timings/robot-mbrl-${item.inputs}-seed${item.seed}.json
+    deps:
+      - data/clouds
+      - data/robot/collect/seed${item.seed}.parquet
+      - src/pipeline/stages/robot_mbrl.py
+      - src/pipeline/stages/robot_config.py
+      - src/pipeline/algorithms
+      - src/pipeline/perception
+      - src/pipeline/models
+      - src/pipeline/planning
+      - src/pipeline/io
+      - src/pipeline/sim
+      - src/pipeline/geometry
+    params:
+      - objects
+      - robot
+      - recording
+      - cell_planning
+      - robot_cell
+      - scanner
+      - mpc
+      - csdm
+    outs:
+      - data/robot/mbrl/${item.inputs}-seed${item.seed}
+      - models/robot/${robot.object}/${item.inputs}-seed${item.seed}
+      - reports/timings/robot-mbrl-${item.inputs}-seed${item.seed}.json:
+          cache: false
+    metrics:
+      - reports/robot/mbrl/${item.inputs}-seed${item.seed}.json:
+          cache: false
+
+  robot-evaluate:
+    foreach: ${robot.objects}
+    do:
+      cmd: >-
+        grind robot-evaluate --params params.yaml --object ${item} --clouds-dir data/clouds
+        --models-dir models/robot/${robot.object} --bags-dir data/robot/eval/${item}
+        --metrics-out reports/metrics/robot-${item}.json --curves-out reports/curves/robot-${item}.csv
+        --runs-out reports/runs/robot-${item}.parquet --shapes-dir reports/shapes/robot-${item}
+        --timing reports/timings/robot-evaluate-${item}.json
+      deps:
+        - data/clouds
+        - models/robot/${robot.object}
+        - src/pipeline/stages/robot_evaluate.py
+        - src/pipeline/stages/robot_config.py
+        - src/pipeline/algorithms
+        - src/pipeline/perception
+        - src/pipeline/models
+        - src/pipeline/planning
+        - src/pipeline/io
+        - src/pipeline/sim
+        - src/pipeline/geometry
+      params:
+        - objects
+        - robot
+        - recording
+        - cell_planning
+        - robot_cell
+        - scanner
+        - mpc
+      outs:
+        - data/robot/eval/${item}
+        - reports/runs/robot-${item}.parquet
+        - reports/shapes/robot-${item}
+        - reports/timings/robot-evaluate-${item}.json:
+            cache: false
+      metrics:
+        - reports/metrics/robot-${item}.json:
+            cache: false
+      plots:
+        - reports/curves/robot-${item}.csv:
+            cache: false
+
   report:
     cmd: >-
       grind report --params params.yaml --reports-dir reports --clouds-dir data/clouds
@@ -155,6 +270,7 @@ stages:
       - reports/shapes
       - reports/first_actions
       - reports/timings
+      - reports/robot
       - data/clouds
       - src/pipeline/report
       - src/pipeline/stages/report.py
@@ -163,6 +279,7 @@ stages:
       - evaluate
       - generalize
       - mbrl
+      - robot
     outs:
       - reports/report.html:
           cache: false

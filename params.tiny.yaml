@@ -13,3 +13,8 @@ collect: {object: A, n_init: 6, volume_range_mm: [0.0, 4.0]}
 mbrl: {seeds: [0, 1, 2], alphas: [3.0], n_episodes: 2, steps: 3}
 evaluate: {object: A, alpha: 3.0, steps: 3, runs: 6, seed: 1000, first_step_plannings: 3}
 generalize: {objects: [B, C], alpha: 3.0, steps: 3, runs_per_model: 2, seed: 2000}
+recording: {state_points: 256}
+cell_planning: {steps: 3}
+robot_cell: {}
+scanner: {}
+robot: {object: A, seeds: [0], n_init: 6, init_session_steps: 3, n_episodes: 2, objects: [A, B], runs: 2}

@@ -109,7 +109,7 @@ recording:
   frame_id: workpiece         # every scan and command must be in this frame
   force_limit_n: 20.0         # stop detection from the force where a bag has no stop topic (= robot_cell.force_limit_n)
   min_scan_points: 500        # a scan with fewer valid points is unusable
-  state_points: 2048          # D: registered scans are thinned to this (= prepare.n_points)
+  state_points: 1024          # D of the planner on a cell: registered scans are thinned to this
 
 # Planning on a cell: the project page's robot settings.
 cell_planning:
@@ -154,3 +154,22 @@ scanner:
   depth_noise_mm: 0.03        # along each ray (a YCAM3D-class structured-light sensor)
   pose_error_deg: 0.5         # largest rotation of a scan's pose error (RECORDING.md)
   pose_error_mm: 0.5          # largest translation of a scan's pose error (RECORDING.md)
+
+# The paper's robot experiment (section VII) on the virtual robot cell, every session recorded
+# as a bag and ingested (the bag is the only way data reaches the model). T, alpha, beta:
+# cell_planning; the planner: mpc; the cell: robot_cell and scanner.
+robot:
+  object: A                   # the object MBRL learns on
+  seeds: [0, 1, 2]            # three initial data sets
+  n_init: 60                  # N_init random cuts (paper, real robot: 60, V_geom in [0.1, 2.0])
+  init_session_steps: 30      # ... recorded as sessions of at most this many steps
+  n_episodes: 4               # N_episode (ours): 60 + 4 x 30 = 180 steps of data
+  inputs:
+    6in: [V_geom, w, h, d, roll, pitch]   # the paper's robot CSDM (Proposed)
+    2in: [V_geom, roll]                   # ours: does the contact area earn its place? (Proposed-2in)
+  format: ros2-sqlite3        # container of the bags the robot stages write
+  objects: [A, B, C]          # evaluated objects; B and C use the CSDM from A
+  runs: 6                     # per method and object
+  seed: 3000                  # seeds of the evaluation runs
+  reference_margin: 0.15      # reference line 15 % above Proposed's mean final error
+  methods: [Random, Geometric, Proposed, Proposed-2in]

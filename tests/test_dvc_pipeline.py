@@ -61,8 +61,16 @@ def test_repro_makes_every_output(project: tuple[Path, dict[str, str]]) -> None:
     assert (work / "reports/report.html").is_file() and (work / "reports/report.md").is_file()
     assert sorted(p.stem for p in (work / "reports/timings").glob("*.json")) == sorted(
         ["prepare", "collect-seed0", "collect-seed1", "collect-seed2", "mbrl-seed0-alpha3.0",
-         "mbrl-seed1-alpha3.0", "mbrl-seed2-alpha3.0", "evaluate", "generalize-B", "generalize-C"]
+         "mbrl-seed1-alpha3.0", "mbrl-seed2-alpha3.0", "evaluate", "generalize-B", "generalize-C",
+         "robot-collect-seed0", "robot-mbrl-6in-seed0", "robot-mbrl-2in-seed0", "robot-evaluate-A",
+         "robot-evaluate-B"]
     )  # fmt: skip
+    for name in ("A", "B"):
+        metrics = json.loads((work / f"reports/metrics/robot-{name}.json").read_text())
+        assert {"Random", "Geometric", "Proposed", "Proposed-2in", "reference_line"} <= set(metrics)
+        assert metrics["reference_method"] == "Proposed"
+    bags = sorted(p.name for p in (work / "data/robot/mbrl/6in-seed0").iterdir())
+    assert bags == ["episode_01", "episode_01.truth.json", "episode_02", "episode_02.truth.json"]
     assert (work / "dvc.lock").is_file()
 
 

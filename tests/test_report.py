@@ -5,8 +5,11 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import re
 import shutil
+import subprocess
+import sys
 from html.parser import HTMLParser
 from pathlib import Path
 from typing import Any
@@ -15,13 +18,15 @@ import numpy as np
 import pandas as pd
 import pytest
 import yaml
+from matplotlib import colors as mcolors
+from matplotlib import image as mimage
 from matplotlib.figure import Figure
 from typer.testing import CliRunner
 
 from pipeline.algorithms.episode import STEP_COLUMNS
 from pipeline.cli import app
 from pipeline.io.clouds import write_cloud
-from pipeline.report import tables
+from pipeline.report import figures, tables
 from pipeline.report.build import SECTIONS
 from pipeline.stages import report as report_stage
 
@@ -130,10 +135,12 @@ def run_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
         (clouds / "meta.json").write_text(json.dumps({"base_top_mm": 12.0}), encoding="utf-8")
     for seed in SEEDS:
         for alpha in ALPHAS:
+            low = int(alpha < 1)  # the alphas' curves apart, so neither hides the other
             curve = [
-                {"episode": e, "shape_error": 1.4 - 0.1 * e + 0.01 * seed, "protective_stops": 3 - e}
+                {"episode": e, "shape_error": 1.4 - 0.1 * e + 0.01 * seed + 0.1 * low,
+                 "protective_stops": 3 - e + low}
                 for e in (1, 2, 3)
-            ]
+            ]  # fmt: skip
             doc = {"seed": seed, "alpha": alpha, "object": "A", "learning_curve": curve,
                    "final_shape_error": curve[-1]["shape_error"]}  # fmt: skip
             (rep / "mbrl" / f"seed{seed}-alpha{alpha}.json").write_text(json.dumps(doc), encoding="utf-8")
@@ -225,6 +232,21 @@ def test_report_holds_every_figure_and_table(run_dir: Path) -> None:
         assert (run_dir / "reports" / link).is_file(), link
     assert len(list((run_dir / "reports" / "figures").glob("*.png"))) == len(pngs)
     assert md.count("| --- |") >= 11
+
+    # The figures the stage wrote hold their plots, in the methods' and alphas' colours.
+    figs = run_dir / "reports" / "figures"
+    for path in [figs / "learning_curves.png", *figs.glob("task_*.png"), figs / "first_actions_A.png"]:
+        _assert_plotted(_pixels(path.read_bytes()))
+    for obj in OBJECTS:
+        rgb = _pixels((figs / f"task_{obj}.png").read_bytes())
+        for m in METHODS:
+            assert _matches(rgb, _rgb(figures.method_color(m))).sum() > 400, (obj, m)
+    rgb = _pixels((figs / "learning_curves.png").read_bytes())
+    for colour in figures.ALPHA_COLORS[: len(ALPHAS)]:
+        assert _matches(rgb, _rgb(colour)).sum() > 200, colour
+    rgb = _pixels((figs / "first_actions_A.png").read_bytes())
+    for m in ("Geometric", "Proposed"):
+        assert _matches(rgb, _on_white(figures.method_color(m), 0.45)).mean() > 0.02, m
 
 
 def test_report_notes_missing_optional_inputs(run_dir: Path) -> None:
@@ -347,15 +369,191 @@ def test_environment_outside_a_repository(tmp_path: Path) -> None:
     assert env.versions["pandas"] == pd.__version__
 
 
-def test_figures_are_png(run_dir: Path) -> None:
-    from pipeline.report import figures
+# --- the figures: one colour per method, and pixels that hold the plot ----------------------
 
+
+def _rgb(color: Any) -> np.ndarray:
+    return np.asarray(mcolors.to_rgb(color), dtype=np.float64)
+
+
+def _on_white(color: Any, alpha: float) -> np.ndarray:
+    """The colour a fill of ``color`` at ``alpha`` takes over the white figure."""
+    return alpha * _rgb(color) + (1.0 - alpha)
+
+
+def _pixels(png: bytes) -> np.ndarray:
+    """``(H, W, 3)`` RGB in [0, 1] of PNG bytes, as matplotlib reads them back."""
+    img = mimage.imread(io.BytesIO(png), format="png")
+    assert img.ndim == 3 and img.shape[2] in (3, 4), img.shape
+    return np.asarray(img[..., :3], dtype=np.float64)
+
+
+def _matches(rgb: np.ndarray, color: np.ndarray, tol: float = 0.01) -> np.ndarray:
+    """Where the pixels are within ``tol`` of ``color`` in every channel."""
+    return np.abs(rgb - color).max(axis=2) < tol
+
+
+def _assert_plotted(rgb: np.ndarray) -> None:
+    """Not a blank canvas: a share of ink, not all of it, in many distinct colours."""
+    ink = (rgb.min(axis=2) < 0.95).mean()
+    assert 0.03 < ink < 0.9, ink
+    distinct = len(np.unique(np.round(rgb * 255).astype(np.uint8).reshape(-1, 3), axis=0))
+    assert distinct > 100, distinct
+
+
+def _assert_size(rgb: np.ndarray, fig: Figure) -> None:
+    """The PNG is the figure's size at the report's DPI (no tight crop, no stray DPI)."""
+    w_in, h_in = fig.get_size_inches()
+    assert rgb.shape[:2] == (round(h_in * figures.DPI), round(w_in * figures.DPI))
+    assert rgb.shape[0] >= 300 and rgb.shape[1] >= 500
+
+
+def _pixel_at(fig: Figure, ax: Any, x: float, y: float, shape: tuple[int, ...]) -> tuple[int, int]:
+    """Row and column of the data point ``(x, y)`` of ``ax`` in the PNG of ``fig``."""
+    fx, fy = fig.transFigure.inverted().transform(ax.transData.transform((x, y)))
+    return round((1.0 - fy) * shape[0]), round(fx * shape[1])
+
+
+def _axes_pixels(rgb: np.ndarray, ax: Any) -> np.ndarray:
+    """The part of the PNG inside the axes ``ax``."""
+    (x0, y0), (x1, y1) = ax.get_position().get_points()
+    h, w = rgb.shape[:2]
+    return rgb[round((1 - y1) * h) : round((1 - y0) * h), round(x0 * w) : round(x1 * w)]
+
+
+def _line_colors(ax: Any) -> dict[str, str]:
+    return {str(line.get_label()): mcolors.to_hex(line.get_color()) for line in ax.get_lines()}
+
+
+def _hist_colors(ax: Any) -> dict[str, str]:
+    """Method -> face colour of its histogram (labels read ``<method> (n = ..)``)."""
+    handles, labels = ax.get_legend_handles_labels()
+    return {
+        lab.split(" (")[0]: mcolors.to_hex(h.get_facecolor()[:3])
+        for h, lab in zip(handles, labels, strict=True)
+    }
+
+
+def _first_actions() -> pd.DataFrame:
+    rng = np.random.default_rng(0)
+    return pd.DataFrame(
+        {
+            "method": ["Geometric"] * 60 + ["Proposed"] * 60,
+            "roll": np.r_[rng.normal(0, 3, 60), rng.normal(10, 3, 60)],
+            "pitch": np.r_[rng.normal(0, 3, 60), rng.normal(-12, 3, 60)],
+            "z": np.r_[rng.normal(24, 0.3, 60), rng.normal(25, 0.3, 60)],
+        }
+    )
+
+
+def _learning() -> pd.DataFrame:
+    rows = [
+        {"alpha": a, "seed": s, "episode": e, "shape_error": 1.4 - 0.1 * e + 0.01 * s + 0.05 * a,
+         "protective_stops": 3 - e + int(a > 1)}
+        for a in ALPHAS for s in SEEDS for e in (1, 2, 3)
+    ]  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+UNKNOWN = tuple(f"Method-{i}" for i in range(12))
+
+
+def test_method_colours_are_valid_distinct_and_fixed_by_name() -> None:
+    """Every known method has its own valid colour that reads on white; an unknown name gets a
+    valid colour no known method has, the same on every call and in a fresh interpreter with
+    another hash seed (so two report builds agree), and not all unknown names share one."""
+    known = list(figures.METHOD_COLORS)
+    assert set(METHODS) <= set(known)
+    colours = [figures.method_color(m) for m in known]
+    assert all(mcolors.is_color_like(c) for c in colours)
+    assert len({mcolors.to_hex(c) for c in colours}) == len(known)
+    assert all(np.abs(_rgb(c) - 1.0).max() > 0.25 for c in colours)  # not white on white
+    spare = [figures.method_color(name) for name in UNKNOWN]
+    assert all(mcolors.is_color_like(c) for c in spare)
+    assert {mcolors.to_hex(c) for c in spare}.isdisjoint(mcolors.to_hex(c) for c in colours)
+    assert len(set(spare)) > 1
+    assert [figures.method_color(name) for name in UNKNOWN] == spare
+    code = (
+        "import json; from pipeline.report.figures import method_color; "
+        f"print(json.dumps([method_color(n) for n in {list(UNKNOWN)!r}]))"
+    )
+    env = {**os.environ, "PYTHONHASHSEED": "12345"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    assert json.loads(out.stdout) == spare
+
+
+def test_each_method_keeps_its_colour_in_every_figure() -> None:
+    """The same method is drawn in the same colour, method_color's, whichever figure draws it,
+    whichever other methods share the figure and in whatever order the columns come."""
+    full = _curves()
+    full["Newcomer"] = np.linspace(1.5, 1.2, T + 1)
+    fig_full = figures.task_performance_figure(full, "A")
+    reversed_two = full[["step", "Proposed-GT", "Newcomer", "Random", "reference_line"]]
+    fig_two = figures.task_performance_figure(reversed_two, "B")
+    fig_first = figures.first_actions_figure(_first_actions(), "A")
+    seen: dict[str, set[str]] = {}
+    drawn = [_line_colors(fig_full.axes[0]), _line_colors(fig_two.axes[0])]
+    drawn += [_hist_colors(ax) for ax in fig_first.axes[:3]]  # z, roll and pitch panels
+    for by_name in drawn:
+        for name, colour in by_name.items():
+            if name in figures.METHOD_COLORS or name == "Newcomer":
+                seen.setdefault(name, set()).add(colour)
+    assert set(seen) == {*METHODS, "Newcomer"}
+    for name, used in seen.items():
+        assert used == {mcolors.to_hex(figures.method_color(name))}, name
+    assert len({c for cs in seen.values() for c in cs}) == len(seen)  # and no two share one
+
+
+def test_learning_curves_use_one_distinct_colour_per_alpha() -> None:
+    fig = figures.learning_curves_figure(_learning(), T)
+    ax_err, ax_stop = fig.axes[:2]
+    err = [mcolors.to_hex(line.get_color()) for line in ax_err.get_lines()]
+    stop = [mcolors.to_hex(line.get_color()) for line in ax_stop.get_lines()]
+    assert len(err) == len(ALPHAS) and len(set(err)) == len(ALPHAS)
+    assert stop == err  # the same alpha, the same colour in both panels
+    assert all(mcolors.is_color_like(c) for c in figures.ALPHA_COLORS)
+
+
+def test_task_performance_png_shows_every_method_where_its_curve_runs() -> None:
+    """The PNG read back is the figure's size, holds a plot, and along each method's mean curve
+    (known values, well apart from step 2 on) lie pixels of that method's colour; the dashed
+    reference line crosses the axes in black at its height."""
     fig = figures.task_performance_figure(_curves(), "A")
-    png = figures.to_png(fig)
-    assert png[:8] == b"\x89PNG\r\n\x1a\n"
-    assert io.BytesIO(png).getbuffer().nbytes > 1000
-    assert figures.method_color("Proposed") == figures.METHOD_COLORS["Proposed"]
-    assert figures.method_color("Someone-Else") == figures.method_color("Someone-Else")
+    rgb = _pixels(figures.to_png(fig))
+    _assert_size(rgb, fig)
+    _assert_plotted(rgb)
+    ax = fig.axes[0]
+    for m in METHODS:
+        colour = _matches(rgb, _rgb(figures.method_color(m)))
+        assert colour.sum() > 400, m  # a line, more than the grey of anti-aliased text
+        for t in range(2, T + 1):
+            row, col = _pixel_at(fig, ax, t, 1.5 + (FINAL[m] - 1.5) * t / T, rgb.shape)
+            assert colour[row - 3 : row + 4, col - 3 : col + 4].any(), (m, t)
+    top = round((1 - ax.get_position().y1) * rgb.shape[0])
+    row = _pixel_at(fig, ax, 0, 1.15 * FINAL["Proposed-GT"], rgb.shape)[0] - top
+    black = _matches(_axes_pixels(rgb, ax)[row - 1 : row + 2], np.zeros(3), tol=0.1).any(axis=0)
+    assert 0.4 < black.mean() < 0.95, black.mean()  # dashed: most of the width, not all of it
+
+
+def test_learning_and_first_action_pngs_hold_their_colours() -> None:
+    """Learning curves: each alpha's colour is in the PNG. First actions: both methods' bars,
+    at the histogram's alpha over white, fill part of each of the three panels."""
+    fig = figures.learning_curves_figure(_learning(), T)
+    rgb = _pixels(figures.to_png(fig))
+    _assert_size(rgb, fig)
+    _assert_plotted(rgb)
+    for colour in figures.ALPHA_COLORS[: len(ALPHAS)]:
+        for ax in fig.axes[:2]:
+            assert _matches(_axes_pixels(rgb, ax), _rgb(colour)).sum() > 100, colour
+    fig = figures.first_actions_figure(_first_actions(), "A")
+    rgb = _pixels(figures.to_png(fig))
+    _assert_size(rgb, fig)
+    _assert_plotted(rgb)
+    for ax in fig.axes[:3]:
+        panel = _axes_pixels(rgb, ax)
+        for m in ("Geometric", "Proposed"):
+            share = _matches(panel, _on_white(figures.method_color(m), 0.45)).mean()
+            assert share > 0.03, (m, share)
 
 
 def test_report_with_the_real_renderer(run_dir: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -372,4 +570,8 @@ def test_report_with_the_real_renderer(run_dir: Path, monkeypatch: pytest.Monkey
     assert result.exit_code == 0, result.output
     png = (run_dir / "reports" / "figures" / "render_A_Proposed.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    rgb = _pixels(png)
+    width, height = render.IMAGE_SIZE_PX
+    assert rgb.shape == (height, width, 3)
+    _assert_plotted(rgb[render.HEADER_PX :])  # the two views below the header hold the cloud
     assert "matplotlib renderer" in (run_dir / "reports" / "report.html").read_text(encoding="utf-8")

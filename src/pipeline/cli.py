@@ -31,6 +31,15 @@ STAGES: dict[str, tuple[str, str]] = {
     "ingest": ("pipeline.stages.ingest", "Read grinding-cell recordings (ROS bags) into the step table."),
     "train": ("pipeline.stages.train", "Train a CSDM on ingested recordings."),
     "plan": ("pipeline.stages.plan", "The next cutting surface for a scanned workpiece."),
+    "robot-collect": (
+        "pipeline.stages.robot_collect",
+        "Robot experiment: record and ingest the random initial cuts.",
+    ),
+    "robot-mbrl": ("pipeline.stages.robot_mbrl", "Robot experiment: MBRL on the virtual cell, through bags."),
+    "robot-evaluate": (
+        "pipeline.stages.robot_evaluate",
+        "Robot experiment: compare the methods on the cell.",
+    ),
 }
 """Command name -> (module holding its ``command`` function, one-line help)."""
 

@@ -76,6 +76,9 @@ class RecordedSession:
     """``{"session", "steps": [per-step truth], "scans": [pose errors]}`` (JSON-ready)."""
     final_state: Cloud
     """``(D, 3)`` the planner's state after the last step (from the last scan)."""
+    observed_errors: FloatArray
+    """``(T + 1,)`` shape error at t = 0..T as the cell measures it: the planner's state (the
+    registered scan) against the visible target."""
 
 
 def _ns(seconds: float) -> int:
@@ -125,6 +128,7 @@ def record_session(
     latest = first
     done: list[FloatArray] = []
     obs = observe(latest.points, np.zeros((0, 3)))
+    observed = [float(chamfer(obs.state, visible_target))]
     for t in range(1, steps + 1):
         decision = policy.act(obs.state, rng)
         clock += COMMAND_DELAY_S
@@ -154,6 +158,8 @@ def record_session(
             "predicted_deviation_mm": float(decision.predicted_deviation),
         })  # fmt: skip
         obs = observe(latest.points, np.asarray(done))
+        observed.append(float(chamfer(obs.state, visible_target)))
+        rows[-1]["observed_shape_error"] = observed[-1]
         if on_step is not None:
             on_step(t)
     session = Session(
@@ -170,4 +176,4 @@ def record_session(
         end_ns=_ns(clock),
     )
     truth = {"session": name, "initial_shape_error": rows_error[0], "steps": rows, "scans": scan_truth}
-    return RecordedSession(session, truth, obs.state)
+    return RecordedSession(session, truth, obs.state, np.asarray(observed))

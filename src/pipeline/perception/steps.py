@@ -260,9 +260,12 @@ def ingest_session(
 
 def csdm_table(steps: pd.DataFrame, inputs: Sequence[str]) -> pd.DataFrame:
     """The usable rows of step tables renamed to a CSDM data set (the columns
-    :func:`pipeline.algorithms.mbrl.train_csdm` reads: the inputs, ``dz``, ``protective_stop``)."""
+    :func:`pipeline.algorithms.mbrl.train_csdm` reads: the inputs, ``dz``, ``protective_stop``),
+    with the ``session`` and ``step`` each row came from."""
     usable = steps[steps["usable"].astype(bool)]
-    data = pd.DataFrame({name: usable[TABLE_TO_CSDM[name]].to_numpy(dtype=np.float64) for name in inputs})
+    data = pd.DataFrame({"session": usable["session"].to_numpy(), "step": usable["step"].to_numpy()})
+    for name in inputs:
+        data[name] = usable[TABLE_TO_CSDM[name]].to_numpy(dtype=np.float64)
     data["dz"] = usable["deviation_mm"].to_numpy(dtype=np.float64)
     data["protective_stop"] = usable["protective_stop"].to_numpy(dtype=bool)
     return data

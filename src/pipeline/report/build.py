@@ -1,24 +1,49 @@
-"""Assembling the report from loaded inputs, and writing it as HTML and as Markdown.
+"""Assembling the report from loaded inputs.
 
 :func:`build_report` takes a :class:`ReportInputs` (everything already read from disk)
-and returns a :class:`Report`: sections of text, figures (PNG bytes) and tables
-(DataFrames of text). :func:`render_html` makes one self-contained page (images as
-``data:image/png;base64`` URIs, styles inline); :func:`render_markdown` makes its twin,
-whose images are links to the same PNGs written beside it. Nothing here reads or writes
-a file.
+and returns a :class:`~pipeline.report.page.Report`: sections of text, figures (PNG bytes)
+and tables (DataFrames of text). :mod:`pipeline.report.page` holds the items and writes
+them as HTML and Markdown (:func:`render_html`, :func:`render_markdown`, re-exported here);
+the robot experiment's section is :mod:`pipeline.report.robot`. Nothing here reads or
+writes a file.
 """
 
 from __future__ import annotations
 
-import base64
-import html
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import pandas as pd
 
-from pipeline.report import figures, paper, tables
+from pipeline.report import figures, paper, robot, robot_tables, tables
+from pipeline.report.page import (
+    FigureItem,
+    Item,
+    Report,
+    Section,
+    TableItem,
+    TextItem,
+    render_html,
+    render_markdown,
+    safe_name,
+)
+from pipeline.report.robot import RobotInputs
+
+__all__ = [
+    "SECTIONS",
+    "Environment",
+    "FigureItem",
+    "Item",
+    "Report",
+    "ReportInputs",
+    "Section",
+    "TableItem",
+    "TextItem",
+    "build_report",
+    "render_html",
+    "render_markdown",
+    "safe_name",
+]
 
 SECTIONS = (
     ("summary", "Summary"),
@@ -29,6 +54,7 @@ SECTIONS = (
     ("first-actions", "First cutting surface"),
     ("renders", "Final shapes"),
     ("paper-comparison", "Against the paper"),
+    robot.SECTION,
     ("settings", "Settings of the run"),
     ("versions", "Package versions"),
     ("timings", "Stage timings"),
@@ -89,59 +115,8 @@ class ReportInputs:
     """Section id -> lines saying which optional input was not there."""
     notes: dict[str, list[str]] = field(default_factory=dict)
     """Section id -> further lines of plain text (e.g. which renderer drew the shapes)."""
-
-
-@dataclass(frozen=True)
-class FigureItem:
-    name: str
-    """File stem of the PNG (``task_A``)."""
-    caption: str
-    png: bytes
-    small: bool = False
-    """Shown in a gallery row (renders)."""
-
-
-@dataclass(frozen=True)
-class TableItem:
-    id: str
-    caption: str
-    frame: pd.DataFrame
-
-
-@dataclass(frozen=True)
-class TextItem:
-    text: str
-    missing: bool = False
-    """A note that an optional input was not there."""
-
-
-Item = FigureItem | TableItem | TextItem
-
-
-@dataclass
-class Section:
-    id: str
-    title: str
-    items: list[Item] = field(default_factory=list)
-
-
-@dataclass
-class Report:
-    title: str
-    sections: list[Section]
-
-    @property
-    def figures(self) -> list[FigureItem]:
-        return [i for s in self.sections for i in s.items if isinstance(i, FigureItem)]
-
-    @property
-    def tables(self) -> list[TableItem]:
-        return [i for s in self.sections for i in s.items if isinstance(i, TableItem)]
-
-
-def safe_name(text: str) -> str:
-    """A file-name-safe form of a method or object name."""
-    return "".join(c if c.isalnum() or c in "-_" else "_" for c in text)
+    robot: RobotInputs | None = None
+    """The robot experiment's outputs (``None``: the robot stages were not looked for)."""
 
 
 def _missing(inputs: ReportInputs, section: str) -> list[Item]:
@@ -306,10 +281,26 @@ def _summary(inputs: ReportInputs, comparison: pd.DataFrame) -> list[Item]:
     if failed:
         bad = comparison[comparison["verdict"] == tables.FAILS]
         lines.append("Not holding: " + "; ".join(f"{r.section}: {r.claim}" for r in bad.itertuples()) + ".")
+    lines += _robot_summary(inputs)
     if env is not None:
         dirty = " (with uncommitted changes)" if env.dirty else ""
         lines.append(f"Commit {env.commit}{dirty}; built {env.generated}.")
     return [TextItem(line) for line in lines]
+
+
+def _robot_summary(inputs: ReportInputs) -> list[str]:
+    """One line on the robot experiment, when its stages have written metrics."""
+    rob = inputs.robot
+    if rob is None or not rob.metrics:
+        return []
+    claims = robot_tables.robot_claims(rob.metrics, rob.settings.object)
+    counts = claims["verdict"].value_counts()
+    held, failed = int(counts.get(tables.HOLDS, 0)), int(counts.get(tables.FAILS, 0))
+    return [
+        f"Robot experiment on the virtual robot cell (objects {', '.join(rob.metrics)}): of {len(claims)} "
+        f"orderings of the paper's section VII, {held} hold and {failed} do not hold "
+        "(see the robot experiment's section)."
+    ]
 
 
 def build_report(inputs: ReportInputs) -> Report:
@@ -345,6 +336,7 @@ def build_report(inputs: ReportInputs) -> Report:
             ),
             TableItem("paper-comparison", "Orderings of the paper against this run", comparison),
         ],
+        robot.SECTION[0]: robot.robot_items(inputs.robot) + _missing(inputs, robot.SECTION[0]),
         "settings": [
             TableItem("run", "The run", tables.key_value_table(run_info, "item", "value")),
             TableItem("settings", "params.yaml", tables.settings_table(inputs.params)),
@@ -373,78 +365,3 @@ def build_report(inputs: ReportInputs) -> Report:
 
 
 # --- markup ---------------------------------------------------------------------------------
-
-_CSS = """
-body{font-family:system-ui,-apple-system,'Segoe UI',sans-serif;max-width:1180px;margin:2em auto;padding:0 1em;
-color:#222;line-height:1.45}
-h1{font-size:1.6em}h2{border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:2em}
-nav ol{columns:2}table{border-collapse:collapse;margin:.6em 0 1.4em;font-size:.88em}
-th,td{border:1px solid #ccc;padding:.25em .55em;text-align:left;vertical-align:top}th{background:#f3f3f3}
-caption{caption-side:top;text-align:left;font-weight:600;padding:.3em 0}
-figure{margin:1em 0}figure img{max-width:100%}figcaption{font-size:.9em;color:#555}
-.gallery{display:flex;flex-wrap:wrap;gap:.8em}.gallery figure{margin:0;width:280px}
-.missing{color:#8a5a00;background:#fff7e6;border-left:3px solid #e0a030;padding:.3em .6em}
-td.holds{color:#176317;font-weight:600}td.fails{color:#a11;font-weight:600}td.unknown{color:#777}
-"""
-
-
-def _img(item: FigureItem) -> str:
-    data = base64.b64encode(item.png).decode("ascii")
-    cap = html.escape(item.caption)
-    return (
-        f'<figure><img src="data:image/png;base64,{data}" alt="{cap}"><figcaption>{cap}</figcaption></figure>'
-    )
-
-
-def render_html(report: Report) -> str:
-    """One self-contained HTML page: inline styles, images embedded as base64 PNG."""
-    out = [
-        "<!DOCTYPE html>",
-        '<html lang="en"><head><meta charset="utf-8">',
-        f"<title>{html.escape(report.title)}</title><style>{_CSS}</style></head><body>",
-        f"<h1>{html.escape(report.title)}</h1>",
-        "<nav><ol>"
-        + "".join(f'<li><a href="#{s.id}">{html.escape(s.title)}</a></li>' for s in report.sections)
-        + "</ol></nav>",
-    ]
-    for section in report.sections:
-        out.append(f'<section id="{section.id}"><h2>{html.escape(section.title)}</h2>')
-        gallery: list[str] = []
-        for item in [*section.items, None]:
-            if isinstance(item, FigureItem) and item.small:
-                gallery.append(_img(item))
-                continue
-            if gallery:
-                out.append('<div class="gallery">' + "".join(gallery) + "</div>")
-                gallery = []
-            if item is None:
-                break
-            if isinstance(item, TextItem):
-                cls = ' class="missing"' if item.missing else ""
-                out.append(f"<p{cls}>{html.escape(item.text)}</p>")
-            elif isinstance(item, FigureItem):
-                out.append(_img(item))
-            else:
-                table = tables.to_html(item.frame, item.id)
-                caption = f"<caption>{html.escape(item.caption)}</caption>"
-                out.append(table.replace("<thead>", caption + "<thead>", 1))
-        out.append("</section>")
-    out.append("</body></html>")
-    return "\n".join(out) + "\n"
-
-
-def render_markdown(report: Report, figure_links: Mapping[str, str]) -> str:
-    """The Markdown twin; ``figure_links[name]`` is the PNG's path relative to the Markdown file."""
-    out = [f"# {report.title}", ""]
-    out += [f"{i}. [{s.title}](#{s.id})" for i, s in enumerate(report.sections, 1)]
-    for section in report.sections:
-        out += ["", f'<a id="{section.id}"></a>', "", f"## {section.title}", ""]
-        for item in section.items:
-            if isinstance(item, TextItem):
-                out += [f"> **missing:** {item.text}" if item.missing else item.text, ""]
-            elif isinstance(item, FigureItem):
-                link = figure_links.get(item.name, f"{item.name}.png")
-                out += [f"![{item.caption}]({link})", "", f"*{item.caption}*", ""]
-            else:
-                out += [f"**{item.caption}**", "", tables.to_markdown(item.frame), ""]
-    return "\n".join(out).rstrip() + "\n"

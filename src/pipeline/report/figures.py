@@ -20,6 +20,7 @@ METHOD_COLORS: dict[str, str] = {
     "Random": "#7f7f7f",
     "Geometric": "#2ca02c",
     "Proposed": "#d62728",
+    "Proposed-2in": "#f28e2b",
     "Proposed-GT": "#1f77b4",
     "DirectReg-S": "#9467bd",
     "DirectReg-M": "#8c564b",
@@ -55,10 +56,23 @@ def to_png(fig: Figure, dpi: int = DPI) -> bytes:
     return buf.getvalue()
 
 
-def _band(ax: Axes, x: np.ndarray, mean: np.ndarray, std: np.ndarray, color: str, label: str) -> None:
+def band(
+    ax: Axes,
+    x: np.ndarray,
+    mean: np.ndarray,
+    std: np.ndarray,
+    color: str,
+    label: str,
+    floor: float | None = None,
+    ls: str = "-",
+) -> None:
+    """A mean line and its ``mean ± std`` band; the band's lower edge is clipped at ``floor``
+    when one is given (a shape error is never negative); a NaN std counts as 0."""
     std = np.nan_to_num(np.asarray(std, dtype=np.float64))
-    ax.plot(x, mean, color=color, lw=1.8, label=label)
-    ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.18, lw=0)
+    mean = np.asarray(mean, dtype=np.float64)
+    low = mean - std if floor is None else np.maximum(mean - std, floor)
+    ax.plot(x, mean, color=color, lw=1.8, ls=ls, label=label)
+    ax.fill_between(x, low, mean + std, color=color, alpha=0.18, lw=0)
 
 
 def learning_curves_figure(curves: pd.DataFrame, steps: int | None = None) -> Figure:
@@ -81,7 +95,7 @@ def learning_curves_figure(curves: pd.DataFrame, steps: int | None = None) -> Fi
         std = g["shape_error"].std(ddof=1).reindex(mean.index)
         n = int(sub["seed"].nunique())
         color = palette[i % len(palette)]
-        _band(
+        band(
             ax_err,
             mean.index.to_numpy(),
             mean.to_numpy(),
@@ -101,7 +115,13 @@ def learning_curves_figure(curves: pd.DataFrame, steps: int | None = None) -> Fi
     return fig
 
 
-def task_performance_figure(curves: pd.DataFrame, obj: str, methods: Sequence[str] | None = None) -> Figure:
+def task_performance_figure(
+    curves: pd.DataFrame,
+    obj: str,
+    methods: Sequence[str] | None = None,
+    floor: float | None = None,
+    title: str | None = None,
+) -> Figure:
     """Shape error against step for every method: mean line, std band, the reference line.
 
     Parameters
@@ -109,6 +129,8 @@ def task_performance_figure(curves: pd.DataFrame, obj: str, methods: Sequence[st
     curves : columns ``step, <method>, <method>_std, reference_line`` (``reports/curves/<obj>.csv``).
     obj : the object's name, for the title.
     methods : which methods to draw (default: every mean column).
+    floor : clip the bands' lower edges here (e.g. 0: a shape error is never negative).
+    title : the axes' title (default: task performance of ``obj``, mean ± std over runs).
     """
     if methods is None:
         methods = [
@@ -120,13 +142,14 @@ def task_performance_figure(curves: pd.DataFrame, obj: str, methods: Sequence[st
     for m in order_methods(methods):
         std_col = f"{m}_std"
         std = curves[std_col].to_numpy() if std_col in curves else np.zeros(len(curves))
-        _band(ax, x, curves[m].to_numpy(dtype=np.float64), std, method_color(m), m)
+        band(ax, x, curves[m].to_numpy(dtype=np.float64), std, method_color(m), m, floor)
     if "reference_line" in curves:
         ref = float(curves["reference_line"].iloc[0])
-        ax.axhline(ref, color="black", ls="--", lw=1.2, label=f"reference line ({ref:.3g})")
-    ax.set(
-        xlabel="step t", ylabel=ERROR_LABEL, title=f"Task performance, object {obj} (mean ± std over runs)"
-    )
+        if np.isfinite(ref):
+            ax.axhline(ref, color="black", ls="--", lw=1.2, label=f"reference line ({ref:.3g})")
+    if title is None:
+        title = f"Task performance, object {obj} (mean ± std over runs)"
+    ax.set(xlabel="step t", ylabel=ERROR_LABEL, title=title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     return fig

@@ -25,6 +25,8 @@ class Reading:
     """Upper end when the plot gives only a range (``value`` is then the lower end)."""
     approx: bool = False
     """Read off a plot rather than printed in a table."""
+    printed: str | None = None
+    """The table's own text where a float would drop its trailing zeros (``5.10 ± 2.32``)."""
 
     @property
     def mid(self) -> float:
@@ -33,6 +35,8 @@ class Reading:
 
     def text(self) -> str:
         """``16.6 ± 2.7``, ``≈0.97`` or ``≈1.2–1.4``."""
+        if self.printed is not None:
+            return self.printed
         if self.high is not None:
             return f"≈{self.value}–{self.high}"
         if self.approx:
@@ -40,8 +44,8 @@ class Reading:
         return f"{self.value}" if self.std is None else f"{self.value} ± {self.std}"
 
 
-def _t(value: float, std: float) -> Reading:
-    return Reading(value, std)
+def _t(value: float, std: float, printed: str | None = None) -> Reading:
+    return Reading(value, std, printed=printed)
 
 
 def _a(value: float, high: float | None = None) -> Reading:
@@ -71,8 +75,14 @@ SIM_T1_DEVIATION_MM: dict[str, Reading] = {
 # --- Table III: real robot, Object A, t = 1 (for reference) ----------------------------------
 
 REAL_T1_SOURCE = "Table III (real robot, Object A, t = 1)"
-REAL_T1_RATE_PCT: dict[str, Reading] = {"Geometric": _t(27.0, 5.37), "Proposed": _t(5.10, 2.32)}
-REAL_T1_DEVIATION_MM: dict[str, Reading] = {"Geometric": _t(6.85, 1.30), "Proposed": _t(1.37, 1.86)}
+REAL_T1_RATE_PCT: dict[str, Reading] = {
+    "Geometric": _t(27.0, 5.37),
+    "Proposed": _t(5.10, 2.32, printed="5.10 ± 2.32"),
+}
+REAL_T1_DEVIATION_MM: dict[str, Reading] = {
+    "Geometric": _t(6.85, 1.30, printed="6.85 ± 1.30"),
+    "Proposed": _t(1.37, 1.86),
+}
 
 # --- Table II: real robot, steps to the reference line ---------------------------------------
 
@@ -136,3 +146,26 @@ LEARNING_CLAIM = "the shape error after T steps falls over the episodes (alpha =
 PROPOSED_NEAR_GT_FRACTION = 0.10
 """Proposed's final error within this fraction of Proposed-GT's: the paper's plots give
 +6.6 % (A), +5.6 % (B), +3.4 % (C)."""
+
+# --- Section VII: the real robot (Figs. 10-13 and the project page's plot) ------------------
+
+REAL_STEPS_NOTE = "Geometric and Proposed only; 6 runs per object"
+REAL_T1_NOTE = "6 runs per method from the same initial shape"
+REAL_TASK_SOURCE = (
+    "Fig. 11 (a) as plotted on the project page (real robot, Object A, 30 steps; read off by eye, "
+    "shared/paper/README.md)"
+)
+REAL_TASK: dict[str, TaskReadout] = {
+    "A": TaskReadout(
+        start=_a(3.5),
+        reference=_a(1.68),
+        final={"Proposed": _a(1.35), "Geometric": _a(1.45), "Random": _a(2.1)},
+    ),
+}
+"""The real robot's task performance (shape error as the sensor sees it, mm^2); B and C
+(Figs. 12-13) are not read off."""
+REAL_LEARNING_SOURCE = "Fig. 10 (real robot, Object A, mean and std over 3 initial data sets, alpha = 12)"
+REAL_INPUTS = ("V_geom", "w", "h", "d", "roll", "pitch")
+"""The robot CSDM's inputs (section VII-B): removal volume, the removal shape's bounding box, roll, pitch."""
+REAL_REFERENCE_MARGIN = 0.15
+"""The reference line lies 15 % above Proposed's mean final error (section VII-C: no ground truth)."""

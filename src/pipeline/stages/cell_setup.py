@@ -41,9 +41,9 @@ class RecordingConfig:
     """Where a session has no stop topic, a step whose peak normal force exceeds this was stopped, N."""
     min_scan_points: int = 500
     """Fewest valid points of a usable scan."""
-    state_points: int = 2048
+    state_points: int = 1024
     """D: a registered scan is thinned to this many points (the planner's state; the removal
-    features are computed on it). Keep it equal to ``prepare.n_points``."""
+    features are computed on it)."""
 
     def validate(self) -> None:
         for key in ("scan_topic", "command_topic", "wrench_topic", "stop_topic"):

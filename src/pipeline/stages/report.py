@@ -14,6 +14,10 @@ optional (reported as missing on the page)
     ``R/first_actions/<obj>.csv`` (columns ``method, roll, pitch, z``: one row per planning of
     the first step from the initial shape); ``R/timings/*.json`` (one ``{stage, seconds}`` per stage run);
     ``--lock`` (``dvc.lock``, for the list of stages).
+optional, the robot experiment (objects, methods, seeds and input sets from ``robot``, read
+leniently; none there: the robot section says the robot stages have not run)
+    ``R/metrics|curves|runs/robot-<obj>``; ``R/robot/mbrl/<inputs>-seed<S>.json``;
+    ``R/shapes/robot-<obj>/<method>.ply`` with ``R/shapes/robot-<obj>/target.ply``.
 
 A missing required input, or any input that is there but unreadable, is one line naming the
 file (exit status 2) and nothing is written. Writes the PNGs to ``--figures-dir``, then the
@@ -22,13 +26,7 @@ Markdown, then the HTML, each atomically.
 
 from __future__ import annotations
 
-import datetime as dt
-import importlib.metadata
-import json
 import os
-import platform
-import subprocess
-import sys
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -36,7 +34,6 @@ from typing import Any, TypeVar
 
 import pandas as pd
 import typer
-import yaml
 
 from pipeline.config import from_mapping, read_params
 from pipeline.errors import InputError
@@ -44,14 +41,29 @@ from pipeline.io.atomic import atomic_path, write_text_atomic
 from pipeline.io.clouds import read_cloud
 from pipeline.io.metadata import read_meta
 from pipeline.report.build import (
-    Environment,
     Report,
     ReportInputs,
     build_report,
     render_html,
     render_markdown,
 )
+from pipeline.report.environment import VERSION_PACKAGES, environment
 from pipeline.report.figures import order_methods
+from pipeline.report.readers import (
+    FIRST_ACTION_COLUMNS,
+    METRIC_KEYS,
+    RUN_COLUMNS,
+    read_curves,
+    read_first_actions,
+    read_learning,
+    read_lock_stages,
+    read_metrics,
+    read_robot_learning,
+    read_robot_metrics,
+    read_runs,
+    read_timings,
+)
+from pipeline.report.robot import LEARNING_COLUMNS, RobotInputs, robot_settings
 from pipeline.stages.common import console, fail_cleanly
 from pipeline.stages.evaluate import EvaluateConfig
 from pipeline.stages.generalize import GeneralizeConfig
@@ -65,182 +77,12 @@ T = TypeVar("T")
 PIPELINE_STAGES = ("prepare", "collect", "mbrl", "evaluate", "generalize", "report")
 """The stages of ``dvc.yaml``, listed when there is no ``dvc.lock``."""
 
-VERSION_PACKAGES = (
-    "csa-mbrl-grinding", "numpy", "scipy", "torch", "numba", "scikit-learn", "open3d-cpu", "trimesh",
-    "mlflow", "dvc", "pandas", "matplotlib",
-)  # fmt: skip
-"""Packages whose installed versions the report lists."""
-
-METRIC_KEYS = (
-    "final_shape_error_mean", "final_shape_error_std", "steps_to_reference_mean", "steps_to_reference_std",
-    "reached_reference", "p_value_vs_proposed", "p_value_steps_vs_proposed",
-    "t1_prediction_error_rate_pct_mean", "t1_prediction_error_rate_pct_std", "p_value_t1_rate_vs_proposed",
-    "t1_deviation_mm_mean", "t1_deviation_mm_std", "p_value_t1_deviation_vs_proposed", "data_steps", "runs",
-)  # fmt: skip
-"""Keys of every method's entry in ``reports/metrics/<obj>.json`` (values may be null)."""
-
-RUN_COLUMNS = ("method", "run", "t", "shape_error", "protective_stop", "overcut")
-FIRST_ACTION_COLUMNS = ("method", "roll", "pitch", "z")
-
-
-# --- readers: each one names the file in a one-line InputError ------------------------------
-
-
-def _read_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"not valid JSON ({exc})", path) from None
-    except OSError as exc:
-        raise InputError(f"cannot be read ({exc.strerror})", path) from None
-
-
-def read_metrics(path: Path) -> dict[str, Any]:
-    """``reports/metrics/<obj>.json``: method entries with :data:`METRIC_KEYS`, and ``reference_line``."""
-    data = _read_json(path)
-    if not isinstance(data, dict):
-        raise InputError("expected a JSON object of methods", path)
-    methods = [k for k, v in data.items() if isinstance(v, dict)]
-    if not methods:
-        raise InputError("no method entries (expected e.g. 'Proposed': {...})", path)
-    for m in methods:
-        absent = [k for k in METRIC_KEYS if k not in data[m]]
-        if absent:
-            raise InputError(f"method '{m}' lacks key '{absent[0]}'", path)
-    if not isinstance(data.get("reference_line"), (int, float)):
-        raise InputError("no numeric 'reference_line'", path)
-    return data
-
-
-def _read_csv(path: Path, needed: tuple[str, ...]) -> pd.DataFrame:
-    try:
-        frame = pd.read_csv(path)
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, ValueError) as exc:
-        raise InputError(f"not a readable CSV file ({type(exc).__name__})", path) from None
-    absent = [c for c in needed if c not in frame.columns]
-    if absent:
-        raise InputError(f"missing columns {absent}", path)
-    return frame
-
-
-def read_curves(path: Path) -> pd.DataFrame:
-    """``reports/curves/<obj>.csv``: ``step``, ``<method>``, ``<method>_std``, ``reference_line``."""
-    frame = _read_csv(path, ("step", "reference_line"))
-    means = [c for c in frame.columns if c not in ("step", "reference_line") and not c.endswith("_std")]
-    if not means or frame.empty:
-        raise InputError("no method columns or no rows", path)
-    try:
-        frame[[*means, "step", "reference_line"]].astype("float64")
-    except (TypeError, ValueError):
-        raise InputError("non-numeric values in the curves", path) from None
-    return frame
-
-
-def read_runs(path: Path) -> pd.DataFrame:
-    """``reports/runs/<obj>.parquet``: one row per executed step of every run."""
-    try:
-        frame = pd.read_parquet(path)
-    except Exception as exc:  # pyarrow raises several types for a corrupt file
-        raise InputError(f"not a readable parquet file ({type(exc).__name__})", path) from None
-    absent = [c for c in RUN_COLUMNS if c not in frame.columns]
-    if absent:
-        raise InputError(f"missing columns {absent}", path)
-    return frame
-
-
-def read_learning(path: Path) -> list[dict[str, float]]:
-    """``reports/mbrl/seed<S>-alpha<A>.json``: its ``learning_curve`` rows."""
-    data = _read_json(path)
-    rows = data.get("learning_curve") if isinstance(data, dict) else None
-    if not isinstance(rows, list) or not rows:
-        raise InputError("no 'learning_curve' list", path)
-    out = []
-    for row in rows:
-        try:
-            out.append(
-                {
-                    "episode": int(row["episode"]),
-                    "shape_error": float(row["shape_error"]),
-                    "protective_stops": float(row.get("protective_stops", 0)),
-                }
-            )
-        except (KeyError, TypeError, ValueError, AttributeError):
-            raise InputError(
-                "each learning_curve row needs numeric 'episode' and 'shape_error'", path
-            ) from None
-    return out
-
-
-def read_first_actions(path: Path) -> pd.DataFrame:
-    """``reports/first_actions/<obj>.csv``: ``method, roll, pitch, z`` per planning."""
-    frame = _read_csv(path, FIRST_ACTION_COLUMNS)
-    try:
-        frame[["roll", "pitch", "z"]] = frame[["roll", "pitch", "z"]].astype("float64")
-    except (TypeError, ValueError):
-        raise InputError("non-numeric roll, pitch or z", path) from None
-    frame["method"] = frame["method"].astype(str)
-    return frame
-
-
-def read_timings(folder: Path) -> dict[str, float]:
-    """``reports/timings/*.json``, one per stage run: ``{"stage": ..., "seconds": ...}``.
-
-    Keyed by file name (``mbrl-seed0-alpha3.0``), in file-name order.
-    """
-    out: dict[str, float] = {}
-    for path in sorted(folder.glob("*.json")):
-        data = _read_json(path)
-        try:
-            out[path.stem] = float(data["seconds"])
-        except (TypeError, KeyError, ValueError):
-            raise InputError('expected {"stage": ..., "seconds": <number>}', path) from None
-    if not out:
-        raise FileNotFoundError(folder)
-    return out
-
-
-def read_lock_stages(path: Path) -> list[str]:
-    """The stage names of ``dvc.lock``."""
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise InputError(f"not valid YAML ({str(exc).splitlines()[0]})", path) from None
-    stages = data.get("stages") if isinstance(data, dict) else None
-    if not isinstance(stages, dict):
-        raise InputError("no 'stages' mapping", path)
-    return [str(s) for s in stages]
-
-
-# --- environment ----------------------------------------------------------------------------
-
-
-def _git(args: list[str], cwd: Path) -> str | None:
-    try:
-        out = subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True, timeout=20, check=False)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return out.stdout.strip() if out.returncode == 0 else None
-
-
-def environment(repo: Path) -> Environment:
-    """The git commit of ``repo`` (``unknown`` outside a repository), versions, interpreter."""
-    commit = _git(["rev-parse", "HEAD"], repo)
-    status = _git(["status", "--porcelain", "--untracked-files=no"], repo) if commit else None
-    versions = {}
-    for name in VERSION_PACKAGES:
-        try:
-            versions[name] = importlib.metadata.version(name)
-        except importlib.metadata.PackageNotFoundError:
-            versions[name] = "not installed"
-    return Environment(
-        commit=commit or "unknown",
-        dirty=None if status is None else bool(status),
-        versions=versions,
-        python=sys.version.split()[0],
-        platform=platform.platform(),
-        generated=dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M:%S UTC"),
-    )
-
+__all__ = [
+    "FIRST_ACTION_COLUMNS", "METRIC_KEYS", "RUN_COLUMNS", "VERSION_PACKAGES", "attach_robot", "command",
+    "environment", "load_inputs", "load_robot", "read_curves", "read_first_actions", "read_learning",
+    "read_lock_stages", "read_metrics", "read_runs", "read_timings", "render_shapes", "write_report",
+]  # fmt: skip
+"""Readers and the environment live in :mod:`pipeline.report`; their names stay importable here."""
 
 # --- loading --------------------------------------------------------------------------------
 
@@ -386,20 +228,112 @@ def load_inputs(
     return inputs, to_render
 
 
+def _absent(paths: list[Path]) -> str:
+    return ", ".join(str(p) for p in paths)
+
+
+def load_robot(
+    params: dict[str, Any], reports_dir: Path, clouds_dir: Path
+) -> tuple[RobotInputs, dict[str, dict[str, tuple[Cloud, Cloud | None, float | None]]], _Loader]:
+    """Read what exists of the robot stages' outputs (every one optional).
+
+    Returns the robot inputs, the clouds to render (object -> method -> ``(final scan, target
+    as the sensor sees it, base_top_mm)``) and the loader, whose ``missing["robot"]`` lists
+    what was not there, grouped by object and input set.
+    """
+    cfg = robot_settings(params)
+    ld = _Loader()
+    rob = RobotInputs(settings=cfg, looked_in=str(reports_dir))
+    specs: tuple[tuple[str, str, Callable[[Path], Any], dict[str, Any]], ...] = (
+        ("metrics", "json", read_robot_metrics, rob.metrics),
+        ("curves", "csv", read_curves, rob.curves),
+        ("runs", "parquet", read_runs, rob.runs),
+    )
+    for obj in cfg.objects:
+        absent = []
+        for sub, ext, reader, store in specs:
+            path = reports_dir / sub / f"robot-{obj}.{ext}"
+            value = ld.optional(path, reader, "robot", "")
+            if value is None:
+                absent.append(path)
+            else:
+                store[obj] = value
+        if absent:
+            ld.note("robot", f"object {obj}: {_absent(absent)} not found (`grind robot-evaluate`).")
+    rows = []
+    for name in cfg.inputs:
+        absent = []
+        for seed in cfg.seeds:
+            path = reports_dir / "robot" / "mbrl" / f"{name}-seed{seed}.json"
+            curve = ld.optional(path, read_robot_learning, "robot", "")
+            if curve is None:
+                absent.append(path)
+            rows += [{"inputs": name, "seed": seed, **r} for r in curve or []]
+        if absent:
+            ld.note("robot", f"robot MBRL, inputs {name}: {_absent(absent)} not found (`grind robot-mbrl`).")
+    if rows:
+        rob.learning = pd.DataFrame(rows, columns=list(LEARNING_COLUMNS))
+    to_render: dict[str, dict[str, tuple[Cloud, Cloud | None, float | None]]] = {}
+    for obj in cfg.objects:
+        folder = reports_dir / "shapes" / f"robot-{obj}"
+        found: dict[str, Cloud] = {}
+        methods = order_methods(
+            [*cfg.methods, *(k for k, v in rob.metrics.get(obj, {}).items() if isinstance(v, dict))]
+        )
+        for method in methods:
+            cloud = ld.optional(folder / f"{method}.ply", read_cloud, "robot", "")
+            if cloud is not None:
+                found[method] = cloud
+        if len(found) < len(methods):
+            lacking = ", ".join(m for m in methods if m not in found)
+            ld.note("robot", f"object {obj}: no final shape for {lacking} ({folder}/<method>.ply not found).")
+        if not found:
+            continue
+        target = ld.optional(folder / "target.ply", read_cloud, "robot", "renders drawn without it")
+        meta = ld.optional(clouds_dir / obj / "meta.json", read_meta, "robot", "")
+        base = meta.get("base_top_mm") if meta else None
+        base_top = float(base) if isinstance(base, (int, float)) else None
+        to_render[obj] = {m: (c, target, base_top) for m, c in found.items()}
+    rob.found = sum(1 for _, _, status in ld.seen if status == "read")
+    return rob, to_render, ld
+
+
+def attach_robot(
+    inputs: ReportInputs, reports_dir: Path, clouds_dir: Path
+) -> dict[str, dict[str, tuple[Cloud, Cloud | None, float | None]]]:
+    """Load the robot outputs into ``inputs.robot``; returns the robot clouds to render.
+
+    The files looked for join the Inputs table, and what is missing the robot section, only
+    when some robot output exists (none: the section says the robot stages have not run).
+    """
+    rob, to_render, ld = load_robot(inputs.params, reports_dir, clouds_dir)
+    inputs.robot = rob
+    if rob.found:
+        inputs.inputs.extend(ld.seen)
+        for section, lines in ld.missing.items():
+            inputs.missing.setdefault(section, []).extend(lines)
+    return to_render
+
+
 def render_shapes(
     to_render: dict[str, dict[str, tuple[Cloud, Cloud | None, float | None]]],
+    label: str = "Object",
 ) -> tuple[dict[str, dict[str, bytes]], list[str], list[str]]:
-    """PNG bytes of every final shape (top and isometric views), which backend drew them, and failures."""
+    """PNG bytes of every final shape (top and isometric views), which backend drew them, and failures.
+
+    Each picture's title is ``<label> <object>: <method>``.
+    """
     out: dict[str, dict[str, bytes]] = {}
     failed: list[str] = []
     backends: set[str] = set()
     with tempfile.TemporaryDirectory(prefix="grind-report-") as tmp:
         for obj, by_method in to_render.items():
             for method, (cloud, target, base_top) in by_method.items():
-                console.print(f"report: rendering {obj} / {method}")
+                console.print(f"report: rendering {label.lower()} {obj} / {method}")
                 path = Path(tmp) / f"{obj}-{method}.png"
                 try:
-                    backends.add(str(render_views(cloud, target, base_top, f"Object {obj}: {method}", path)))
+                    title = f"{label} {obj}: {method}"
+                    backends.add(str(render_views(cloud, target, base_top, title, path)))
                     out.setdefault(obj, {})[method] = path.read_bytes()
                 except (RuntimeError, OSError, ValueError) as exc:
                     failed.append(f"object {obj}, {method}: render failed ({type(exc).__name__}: {exc}).")
@@ -433,12 +367,17 @@ def command(
 ) -> None:
     """Build the report page: learning curves, task performance, tables beside the paper's."""
     inputs, to_render = load_inputs(params, reports_dir, clouds_dir, lock)
+    robot_render = attach_robot(inputs, reports_dir, clouds_dir)
     n_missing = sum(1 for _, _, status in inputs.inputs if status != "read")
     console.print(f"report: read {len(inputs.inputs) - n_missing} inputs ({n_missing} optional not found)")
     renders, used, failed = render_shapes(to_render)
     inputs.renders = renders
     inputs.notes["renders"] = used
     inputs.missing.setdefault("renders", []).extend(failed)
+    if inputs.robot is not None and robot_render:
+        inputs.robot.renders, used, failed = render_shapes(robot_render, "Virtual robot cell, object")
+        inputs.notes["robot"] = used
+        inputs.missing.setdefault("robot", []).extend(failed)
     console.print("report: building figures and tables")
     report = build_report(inputs)
     write_report(report, out, markdown, figures_dir)

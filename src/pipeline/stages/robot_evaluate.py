@@ -1,0 +1,184 @@
+"""``grind robot-evaluate``: the paper's robot evaluation (section VII) on the virtual robot cell.
+
+On the training object: Random, Geometric and Proposed (the last two episodes' six-input CSDM
+of each seed), and Proposed-2in (the same with the two-input CSDM, ours); on another object
+the final CSDM of each seed, twice. Every run is a session on a fresh workpiece, written as a
+bag and ingested; the shape error is measured from the scans (the registered scan against the
+target as the sensor sees it) and the deviations come from the ingested step table. Run ``r``
+of every method meets the same cell noise. The reference line lies ``robot.reference_margin``
+above Proposed's mean final error (a real cell has no ground truth, so no Proposed-GT).
+Writes the metrics (same per-method keys as the simulation's, plus ``protective_stops_mean``
+and the cell's truth ``true_final_shape_error_mean``), curves, every step of every run, and the
+final state of each method's first run with the visible target.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pandas as pd
+import typer
+
+from pipeline.config import as_dict, load_section
+from pipeline.errors import InputError
+from pipeline.io.atomic import atomic_path, write_json_atomic
+from pipeline.io.clouds import write_cloud
+from pipeline.stages.common import TIMING_HELP, console, fail_cleanly, progress, records_time
+from pipeline.stages.robot_config import INPUT_SET_OF, RobotConfig, make_lab, robot_tag
+
+if TYPE_CHECKING:
+    from pipeline.models.csdm import CSDM
+
+
+def load_robot_csdms(
+    models_dir: Path, cfg: RobotConfig, inputs: str, training: bool
+) -> list[tuple[CSDM, int]]:
+    """``robot.runs`` CSDMs with their data sizes: on the training object the last
+    ``runs / seeds`` episodes of each seed, elsewhere the final one of each seed, repeated."""
+    from pipeline.io.csdm_files import read_csdm_folder
+
+    per_seed = max(1, cfg.runs // len(cfg.seeds))
+    out = []
+    for seed in cfg.seeds:
+        folder = models_dir / robot_tag(inputs, seed)
+        info_path = folder / "registered.json"
+        if not info_path.is_file():
+            raise InputError(
+                "no robot CSDM here (run `grind robot-mbrl` for this input set and seed)", folder
+            )
+        info = json.loads(info_path.read_text(encoding="utf-8"))
+        final = int(info["episode"])
+        episodes = range(final - per_seed + 1, final + 1) if training else [final] * per_seed
+        for e in episodes:
+            out.append((read_csdm_folder(folder / f"episode_{max(e, 1):02d}"), int(info["data_steps"])))
+    return out[: cfg.runs]
+
+
+def robot_metrics(
+    episodes: dict[str, list[Any]], margin: float, data_steps: dict[str, int]
+) -> dict[str, Any]:
+    """:func:`pipeline.algorithms.evaluation.summarize` with the reference line above Proposed,
+    plus the stops and the cell's truth per method."""
+    from pipeline.algorithms.evaluation import summarize
+
+    proposed = np.array([e.errors[-1] for e in episodes["Proposed"]])
+    metrics, curves, table = summarize(episodes, margin, data_steps, (1.0 + margin) * float(proposed.mean()))
+    for m, eps in episodes.items():
+        metrics[m]["protective_stops_mean"] = float(np.mean([e.steps["protective_stop"].sum() for e in eps]))
+        metrics[m]["true_final_shape_error_mean"] = float(
+            np.mean([e.steps["true_shape_error"].iloc[-1] for e in eps])
+        )
+    metrics["reference_method"] = "Proposed"
+    return {"metrics": metrics, "curves": curves, "table": table}
+
+
+@fail_cleanly
+@records_time("robot-evaluate")
+def command(
+    params: Path = typer.Option(Path("params.yaml"), help="Params file."),
+    object_name: str = typer.Option("A", "--object", help="Object to evaluate on."),
+    clouds_dir: Path = typer.Option(Path("data/clouds"), help="Output folder of `grind prepare`."),
+    models_dir: Path = typer.Option(Path("models/robot/A"), help="Folder of the robot-mbrl outputs."),
+    bags_dir: Path = typer.Option(Path("data/robot/eval/A"), help="Folder for the runs' bags."),
+    metrics_out: Path = typer.Option(Path("reports/metrics/robot-A.json"), help="Metrics JSON."),
+    curves_out: Path = typer.Option(Path("reports/curves/robot-A.csv"), help="Per-step mean/std curves."),
+    runs_out: Path = typer.Option(Path("reports/runs/robot-A.parquet"), help="Every step of every run."),
+    shapes_dir: Path = typer.Option(
+        Path("reports/shapes/robot-A"), help="Final state per method, visible target."
+    ),
+    timing: Path | None = typer.Option(None, help=TIMING_HELP),
+) -> None:
+    """Compare Random, Geometric, Proposed and Proposed-2in on the virtual robot cell."""
+    from pipeline import tracking
+    from pipeline.algorithms.cell_lab import episode_from_session
+    from pipeline.algorithms.policies import MPCPolicy, Policy, RandomPolicy
+    from pipeline.models.deviation import ZeroDeviation
+    from pipeline.planning.mpc import MPC
+
+    started = time.perf_counter()
+    cfg = load_section(params, "robot", RobotConfig)
+    lab, mpc, setup = make_lab(params, clouds_dir, object_name, cfg.format)
+    training = object_name == cfg.object
+    obj, steps = setup.obj, setup.planning.steps
+    policies: dict[str, list[Policy]] = {}
+    data_steps: dict[str, int] = {}
+    for m in cfg.methods:
+        if m == "Random":
+            policies[m] = [RandomPolicy(obj.lower, obj.upper, obj.target)] * cfg.runs
+        elif m == "Geometric":
+            policies[m] = [MPCPolicy(m, mpc, ZeroDeviation())] * cfg.runs
+        else:
+            csdms = load_robot_csdms(models_dir, cfg, INPUT_SET_OF[m], training)
+            reference = json.loads(
+                (models_dir / robot_tag(INPUT_SET_OF[m], cfg.seeds[0]) / "registered.json").read_text()
+            )
+            own = MPC(mpc.evaluator, mpc.optimizer, mpc.lower, mpc.upper, mpc.horizon, mpc.alpha, mpc.beta,
+                      float(reference["reference_error"]))  # fmt: skip
+            policies[m] = [MPCPolicy(m, own, c) for c, _ in csdms]
+            data_steps[m] = max(n for _, n in csdms)
+    episodes: dict[str, list[Any]] = {m: [] for m in policies}
+    with progress() as bar:
+        task = bar.add_task(
+            f"robot-evaluate {object_name}", total=sum(len(p) for p in policies.values()) * steps
+        )
+        done = 0
+        for mi, (m, runs) in enumerate(policies.items()):
+            for r, policy in enumerate(runs):
+                bar.update(task, description=f"robot-evaluate {object_name}: {m} run {r + 1}")
+
+                def on_step(t: int, base: int = done) -> None:
+                    bar.update(task, completed=base + t)
+
+                rng = np.random.default_rng([cfg.seed, r, 1 + mi])
+                rec, table = lab.session(policy, steps, [cfg.seed, r], rng, bags_dir / f"{m}-run{r}", on_step)
+                done += steps
+                episodes[m].append(episode_from_session(rec, table))
+    out = robot_metrics(episodes, cfg.reference_margin, data_steps)
+    metrics = out["metrics"]
+    metrics.update(object=object_name, initial_shape_error=float(episodes[cfg.methods[0]][0].errors[0]),
+                   elapsed_s=round(time.perf_counter() - started, 1))  # fmt: skip
+    config = {"robot": as_dict(cfg), "cell_planning": as_dict(setup.planning), "mpc": as_dict(setup.mpc_cfg)}
+    for m, eps in episodes.items():
+        for r, e in enumerate(eps):
+            tags = {"object": object_name, "method": m, "run": str(r)}
+            with tracking.stage_run(
+                "robot-evaluate", f"robot-evaluate-{object_name}-{m}-run{r}", config, tags
+            ):
+                tracking.log_curve("shape_error", e.errors)
+        write_cloud(shapes_dir / f"{m}.ply", eps[0].final_cloud)
+    write_cloud(shapes_dir / "target.ply", lab.targets.visible)
+    with atomic_path(curves_out) as tmp:
+        out["curves"].to_csv(tmp, index=False)
+    table = out["table"]
+    with atomic_path(runs_out) as tmp:
+        pd.DataFrame(table).to_parquet(tmp, index=False)
+    write_json_atomic(metrics_out, metrics)
+    print_robot_summary(metrics)
+
+
+def _fmt(value: float | None, spec: str) -> str:
+    return "—" if value is None else format(value, spec)
+
+
+def print_robot_summary(metrics: dict[str, Any]) -> None:
+    """The headline numbers, one line per method (Table II's steps, Table III's t = 1 numbers)."""
+    console.print(
+        f"robot {metrics['object']}: reference line {metrics['reference_line']:.4f} "
+        f"(start {metrics['initial_shape_error']:.4f})"
+    )
+    for m, v in metrics.items():
+        if isinstance(v, dict):
+            console.print(
+                f"  {m:12s} final {_fmt(v['final_shape_error_mean'], '.4f')}"
+                f"  steps-to-ref {_fmt(v['steps_to_reference_mean'], '.1f')}"
+                f" (p {_fmt(v['p_value_steps_vs_proposed'], '.2g')})"
+                f"  t1 rate {_fmt(v['t1_prediction_error_rate_pct_mean'], '.2f')} %"
+                f"  t1 |dz| {_fmt(v['t1_deviation_mm_mean'], '.2f')} mm"
+                f"  stops {v['protective_stops_mean']:.1f}"
+                f"  true final {v['true_final_shape_error_mean']:.4f}",
+                soft_wrap=True,
+            )
