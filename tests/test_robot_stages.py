@@ -1,0 +1,76 @@
+"""The robot stages learn only from ingested step tables: a corrupted bag's step vanishes from
+the training data, its problem named, and every training row traces back to a usable step."""
+
+from __future__ import annotations
+
+import dataclasses
+import shutil
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from pipeline.cli import app
+from pipeline.io.bags import read_session, write_session
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run(*args: str) -> str:
+    result = CliRunner().invoke(app, list(args))
+    assert result.exit_code == 0, result.output
+    return result.output
+
+
+@pytest.fixture(scope="module")
+def project(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    work = tmp_path_factory.mktemp("robot")
+    shutil.copytree(ROOT / "data/objects", work / "data/objects")
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    params["objects"] = {"A": params["objects"]["A"]}
+    params["prepare"].update(n_points=256, oversample=8)
+    params["recording"]["state_points"] = 256
+    params["mpc"].update(n_samples=32, horizon=2)
+    params["cell_planning"]["steps"] = 2
+    params["robot"].update(seeds=[0], n_init=6, init_session_steps=3, n_episodes=1, objects=["A"], runs=2)
+    (work / "params.yaml").write_text(yaml.safe_dump(params))
+    mp = pytest.MonkeyPatch()
+    mp.chdir(work)
+    mp.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{work / 'mlflow.db'}")
+    try:
+        run("prepare", "--out-dir", "data/clouds")
+        run("robot-collect", "--seed", "0", "--bags-dir", "bags", "--out", "collect.parquet")
+        yield work
+    finally:
+        mp.undo()
+
+
+def test_a_corrupted_step_vanishes_from_the_training_data_with_its_problem_named(project: Path) -> None:
+    clean = pd.read_parquet(project / "collect.parquet")
+    assert clean["usable"].all() and set(clean["session"]) == {"session_00", "session_01"}
+    session = read_session([project / "bags/session_00"])
+    scans = list(session.scans)
+    scans[2] = dataclasses.replace(scans[2], frame_id="camera")  # the scan after step 2 (and before 3)
+    write_session(project / "broken/session_00", dataclasses.replace(session, scans=tuple(scans)), "ros2-sqlite3")
+    run("ingest", "broken/session_00", "bags/session_01", "--object", "A", "--out", "broken.parquet")
+    broken = pd.read_parquet(project / "broken.parquet").set_index(["session", "step"])
+    for step in (2, 3):
+        assert not broken.loc[("session_00", step), "usable"]
+        assert "frame 'camera'" in broken.loc[("session_00", step), "problem"]
+    run(
+        "robot-mbrl", "--seed", "0", "--inputs", "6in", "--data", "broken.parquet", "--bags-dir", "mbrl-bags",
+        "--out-dir", "models/6in-seed0", "--curve", "curve.json",
+    )  # fmt: skip
+    data = pd.read_parquet(project / "models/6in-seed0/data.parquet")
+    trained = set(zip(data["session"], data["step"], strict=True))
+    assert ("session_00", 2) not in trained and ("session_00", 3) not in trained
+    assert ("session_00", 1) in trained
+    usable = set(broken[broken["usable"]].index)
+    # Every row of the initial data is a usable ingested step, and every usable step is there.
+    assert {key for key in trained if key[0] != "episode_01"} == usable
+    assert {key for key in trained if key[0] == "episode_01"} <= {("episode_01", 1), ("episode_01", 2)}
+    assert len(data) == len(trained)
+    # The episode's rows came from its own bag, read back and ingested.
+    assert (project / "mbrl-bags/episode_01").is_dir() and (project / "mbrl-bags/episode_01.truth.json").is_file()
