@@ -3,8 +3,13 @@
 Default store: a SQLite file ``mlflow.db`` at the repository root, by absolute path, so that
 ``dvc exp run --queue`` and ``--temp`` runs (which run in a copy under ``.dvc/tmp/exps``) log
 to the same place; ``MLFLOW_TRACKING_URI`` overrides it. Artifacts go to ``mlartifacts/``
-beside it. One experiment per stage; every run carries the stage's whole config as params and
-tags with the git commit and the DVC experiment name.
+beside it. One experiment per stage, tagged as model training (MLflow 3's UI then opens it on
+its runs, not on GenAI traces); every run carries the stage's whole config as params and tags
+with the git commit and the DVC experiment name, and is open while its work runs, so its
+metrics arrive step by step and its duration is the work's.
+
+MLflow, pandas and scikit-learn are imported inside the functions that use them: ``grind
+<stage> --help`` imports this module and must stay fast.
 """
 
 from __future__ import annotations
@@ -14,14 +19,22 @@ import os
 import subprocess
 from collections.abc import Iterator, Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import mlflow
 import numpy as np
-import pandas as pd
 
-from pipeline.models.csdm import CSDM
-from pipeline.models.stop import StopModel
+if TYPE_CHECKING:
+    import mlflow
+    import pandas as pd
+
+    from pipeline.models.csdm import CSDM
+
+EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
+"""The experiment tag MLflow 3's UI reads to pick an experiment's view (its "experiment type"
+switch writes it; see ``mlflow/assistant/skills/mlflow-onboarding/SKILL.md``)."""
+MODEL_TRAINING = "custom_model_development"
+"""Its value for classic model training: runs, metrics and models (``genai_development`` opens on
+traces and prompts)."""
 
 SKOPS_TRUSTED_TYPES = [
     "sklearn.gaussian_process.kernels.ConstantKernel",
@@ -91,17 +104,34 @@ def flatten(params: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
 
 
 def _experiment_id(name: str) -> str:
+    """The experiment ``name``, created if absent, tagged as model training.
+
+    An existing experiment without the kind tag (made before the tag was set) gets it; one
+    whose kind someone chose in the UI keeps that choice.
+    """
+    import mlflow
+
     exp = mlflow.get_experiment_by_name(name)
-    if exp is not None:
-        return exp.experiment_id
-    return mlflow.create_experiment(name, artifact_location=_artifact_root())
+    if exp is None:
+        return mlflow.create_experiment(
+            name, artifact_location=_artifact_root(), tags={EXPERIMENT_KIND_TAG: MODEL_TRAINING}
+        )
+    if EXPERIMENT_KIND_TAG not in exp.tags:
+        mlflow.MlflowClient().set_experiment_tag(exp.experiment_id, EXPERIMENT_KIND_TAG, MODEL_TRAINING)
+    return exp.experiment_id
 
 
 @contextlib.contextmanager
 def stage_run(
     stage: str, run_name: str, params: Mapping[str, Any], tags: Mapping[str, str] | None = None
 ) -> Iterator[mlflow.ActiveRun]:
-    """An MLflow run in the stage's experiment, with params and provenance tags."""
+    """An MLflow run in the stage's experiment, with params and provenance tags.
+
+    Open it when the work starts and log inside it as the work goes (:func:`log_step`): the
+    run's start and end times are the work's, and the UI shows a long stage's progress.
+    """
+    import mlflow
+
     mlflow.set_tracking_uri(tracking_uri())
     experiment_id = _experiment_id(f"grind-{stage}")
     all_tags = {
@@ -115,11 +145,19 @@ def stage_run(
         yield run
 
 
+def log_step(name: str, value: float, step: int) -> None:
+    """Log one step of a metric into the active run, stamped now; a non-finite value is skipped."""
+    import mlflow
+
+    if np.isfinite(value):
+        mlflow.log_metric(name, float(value), step=step)
+
+
 def log_curve(name: str, values: Any, start: int = 0) -> None:
-    """Log a curve as one metric with ``step = start + i``."""
+    """Log a whole curve at once as one metric with ``step = start + i`` (for values that only
+    exist when the work is done; otherwise :func:`log_step` as each arrives)."""
     for i, value in enumerate(np.asarray(values, dtype=np.float64)):
-        if np.isfinite(value):
-            mlflow.log_metric(name, float(value), step=start + i)
+        log_step(name, float(value), start + i)
 
 
 @contextlib.contextmanager
@@ -141,6 +179,8 @@ def _requirements() -> list[str]:
 
 
 def _example(csdm: CSDM) -> pd.DataFrame:
+    import pandas as pd
+
     centre = np.zeros((1, len(csdm.inputs)))
     scaler = csdm.gps[0][0]
     centre[0] = scaler.mean_
@@ -216,6 +256,7 @@ def log_csdm(csdm: CSDM, name: str, step: int = 0) -> str:
 
 def register_csdm(model_uri: str, name: str, alias: str) -> int:
     """Register a logged CSDM under ``name`` and point ``alias`` at it; returns the version."""
+    import mlflow
     from mlflow import MlflowClient
 
     version = mlflow.register_model(model_uri, name)
@@ -231,6 +272,9 @@ def load_csdm(uri_or_path: str | Path) -> CSDM:
     """
     import mlflow.sklearn
     from mlflow.models import get_model_info
+
+    from pipeline.models.csdm import CSDM
+    from pipeline.models.stop import StopModel
 
     uri = str(uri_or_path)
     if uri.startswith("models:/"):

@@ -20,21 +20,12 @@ and its removal features (sides and top alike) would differ from those measured 
 
 from __future__ import annotations
 
-import numpy as np
-
-from pipeline.objects.sampling import farthest_point_indices
+from pipeline.objects.sampling import thin_evenly
 from pipeline.types import Cloud, FloatArray
 
 
 def state_from_scan(points: FloatArray, n_points: int) -> Cloud:
-    """Thin a registered scan ``(N, 3)`` evenly to ``(n_points, 3)``.
-
-    Farthest-point sampling from the point nearest the scan's centroid (deterministic: the
-    same scan gives the same state). A scan with fewer points than ``n_points`` is returned
-    whole.
-    """
-    pts = np.asarray(points, dtype=np.float64)
-    if len(pts) <= n_points:
-        return pts.copy()
-    start = int(np.argmin(((pts - pts.mean(axis=0)) ** 2).sum(axis=1)))
-    return pts[farthest_point_indices(pts, n_points, start)]
+    """Thin a registered scan ``(N, 3)`` evenly to ``(n_points, 3)``
+    (:func:`pipeline.objects.sampling.thin_evenly`: deterministic, the same scan gives the same
+    state; a scan of fewer points is returned whole)."""
+    return thin_evenly(points, n_points)

@@ -66,6 +66,10 @@ so its size is paid each time); a wider box gets coarser cells, still exact."""
 MAX_LIST_CELLS = 2**18
 """Most cells of the certified lists' grid; a wider target box gets coarser cells."""
 
+INDEX_MARGIN_FACTOR = 4.0
+"""The target's index covers the state's box grown by this many median spacings (about 2 mm on
+object A), so that states a little wider than the one it was built for reuse it."""
+
 BLOCK_CELL_FACTOR = 6.0
 """Edge of the blocks (groups of nearby points with a bounding box) that a plane skips when
 they lie below it, in median spacings."""
@@ -147,6 +151,18 @@ def _cell_within(box: tuple[FloatArray, FloatArray], h: float, max_cells: int) -
     return float(h)
 
 
+def _hull_vertices(points: Cloud) -> FloatArray:
+    """The points of a cloud ``(N, 3)`` on its convex hull (all of them for a degenerate cloud):
+    the largest ``n.p`` over the cloud is the largest over these, at a fraction of the cost."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    try:
+        return np.ascontiguousarray(pts[ConvexHull(pts).vertices])
+    except (QhullError, ValueError):
+        return pts
+
+
 def _finite_max_abs(values: FloatArray) -> float:
     """Largest finite ``|value|`` (0 if none): the scale of the round-off margins."""
     a = np.abs(np.asarray(values, dtype=np.float64))
@@ -187,9 +203,7 @@ class RolloutEvaluator:
             raise ValueError(f"backend must be auto, fast or torch, got {backend!r}")
         self.target = np.ascontiguousarray(target, dtype=np.float64)
         self.penalties = Penalties(float(overcut_penalty), float(stop_penalty))
-        self.overcut_target = (
-            None if overcut_target is None else np.ascontiguousarray(overcut_target, dtype=np.float64)
-        )
+        self.overcut_target = None if overcut_target is None else _hull_vertices(overcut_target)
         cuda = torch.cuda.is_available()
         self.device = torch.device(device or ("cuda" if cuda else "cpu"))
         self.backend = ("torch" if self.device.type == "cuda" else "fast") if backend == "auto" else backend
@@ -210,7 +224,8 @@ class RolloutEvaluator:
         return rollout if self.overcut_target is None else self._with_overcut_target(sequences, rollout, eta)
 
     def _with_overcut_target(self, sequences: ActionSequences, rollout: Rollout, eta: float) -> Rollout:
-        """The rollout with its over-cut flags widened to :attr:`overcut_target`."""
+        """The rollout with its over-cut flags widened to :attr:`overcut_target` (the vertices of
+        the cloud's convex hull: a plane's support over a cloud is its support over the hull)."""
         assert self.overcut_target is not None
         seq = _check_sequences(sequences)
         normals = plane_frames(seq)[..., 2, :]  # (K, H, 3)
@@ -232,6 +247,9 @@ class RolloutEvaluator:
         lo_s, hi_s = state.min(axis=0), state.max(axis=0)
         cov = self._covered
         if self._index is None or cov is None or np.any(lo_s < cov[0]) or np.any(hi_s > cov[1]):
+            # Cover a margin around the state: measured states (scans) differ in extent from
+            # one step to the next, and an index rebuilt every step costs as much as a rollout.
+            lo_s, hi_s = lo_s - INDEX_MARGIN_FACTOR * self.spacing, hi_s + INDEX_MARGIN_FACTOR * self.spacing
             lo_t, hi_t = self.target.min(axis=0), self.target.max(axis=0)
             ring = (np.minimum(lo_s, lo_t) - self.cell, np.maximum(hi_s, hi_t) + self.cell)
             grow = LIST_MARGIN_FACTOR * self.spacing

@@ -23,7 +23,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from pipeline.config import check_range
-from pipeline.objects.sampling import farthest_point_indices
+from pipeline.objects.sampling import thin_evenly
 from pipeline.types import BoolArray, Cloud, FloatArray
 
 
@@ -174,8 +174,9 @@ def scan_mesh(mesh: trimesh.Trimesh, scanner: ScannerModel, rng: np.random.Gener
 def visible_cloud(mesh: trimesh.Trimesh, scanner: ScannerModel, n_points: int) -> Cloud:
     """The part of a mesh the sensor sees, as an even cloud of ``n_points``.
 
-    Raycasts noise-free with no pose error and thins the hits by farthest-point sampling from
-    the first hit (deterministic), e.g. to restrict a target to what a scan can compare with.
+    Raycasts noise-free with no pose error and thins the hits as a scan is thinned into the
+    planner's state (:func:`pipeline.objects.sampling.thin_evenly`, deterministic), e.g. to
+    restrict a target to what a scan can compare with.
 
     Returns
     -------
@@ -187,4 +188,4 @@ def visible_cloud(mesh: trimesh.Trimesh, scanner: ScannerModel, n_points: int) -
     hits = np.asarray(scanner.position_mm, dtype=np.float64) + depth[valid][:, None] * directions[valid]
     if len(hits) < n_points:
         raise ValueError(f"only {len(hits)} rays hit the mesh, fewer than the {n_points} points asked for")
-    return hits[farthest_point_indices(hits, n_points, 0)]
+    return thin_evenly(hits, n_points)

@@ -12,20 +12,19 @@ import json
 import statistics
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 import typer
 
 from pipeline.io.clouds import read_cloud
 from pipeline.io.metadata import read_meta
-from pipeline.models.csdm import CSDM
-from pipeline.models.deviation import DeviationModel
-from pipeline.models.stop import DEFAULT_C, StopModel
-from pipeline.planning.optimizers import uniform_sequences
-from pipeline.planning.rollout import RolloutEvaluator
-from pipeline.sim.resistance import ResistanceModel
 from pipeline.stages.common import console, fail_cleanly
+
+if TYPE_CHECKING:
+    from pipeline.models.csdm import CSDM
+    from pipeline.models.deviation import DeviationModel
+    from pipeline.sim.resistance import ResistanceModel
 
 INPUTS = ("V_geom", "roll")
 
@@ -33,6 +32,9 @@ INPUTS = ("V_geom", "roll")
 def bench_csdm(model: ResistanceModel, n: int, rng: np.random.Generator) -> CSDM:
     """A CSDM fitted to ``n`` noisy samples of the simulator's deviation (a typical size), with
     the stop model learned from the same samples, as the pipeline trains it."""
+    from pipeline.models.csdm import CSDM
+    from pipeline.models.stop import DEFAULT_C, StopModel
+
     v = rng.uniform(0.0, 4.0, n)
     roll = rng.uniform(-25.0, 25.0, n)
     feats = np.stack([v, np.zeros(n), np.zeros(n), 1.5 * v], axis=1)
@@ -57,6 +59,11 @@ def run_bench(
     device: str | None = None,
 ) -> dict[str, object]:
     """Time one planning step's cost evaluation both ways on the same candidates."""
+    import torch
+
+    from pipeline.planning.optimizers import uniform_sequences
+    from pipeline.planning.rollout import RolloutEvaluator
+
     evaluator = RolloutEvaluator(target, backend="fast")
     reference = RolloutEvaluator(target, backend="torch", device=device or "cpu")
     candidates = [
@@ -109,6 +116,8 @@ def command(
     device: str = typer.Option("cpu", help="torch device of the brute force (cpu or cuda)."),
 ) -> None:
     """Time one MPC planning step on an object: the fast exact cost against brute force."""
+    from pipeline.sim.resistance import ResistanceModel
+
     folder = clouds_dir / object_name
     state = read_cloud(folder / "initial.ply")
     target = read_cloud(folder / "target.ply")

@@ -9,15 +9,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import trimesh
-
 from pipeline.config import check_range, read_params
 from pipeline.errors import InputError
 from pipeline.io.recording import RecordingTopics
-from pipeline.perception.steps import IngestSettings
 
 if TYPE_CHECKING:
+    import trimesh
+
     from pipeline.algorithms.next_cut import CellTargets
+    from pipeline.perception.steps import IngestSettings
     from pipeline.planning.mpc import MPC
     from pipeline.sim.scanner import ScannerModel
     from pipeline.stages.shared import MPCConfig, PreparedObject
@@ -63,6 +63,8 @@ class RecordingConfig:
 
     @property
     def settings(self) -> IngestSettings:
+        from pipeline.perception.steps import IngestSettings
+
         return IngestSettings(self.frame_id, self.force_limit_n, self.min_scan_points, self.state_points)
 
 

@@ -4,18 +4,20 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import mlflow
-import pandas as pd
 import typer
 
 from pipeline import tracking
-from pipeline.algorithms.mbrl import collect_initial
 from pipeline.config import as_dict, check_range, load_section
 from pipeline.io.atomic import atomic_path
-from pipeline.sim.resistance import ResistanceModel
 from pipeline.stages.common import TIMING_HELP, console, fail_cleanly, progress, records_time
 from pipeline.stages.shared import generators, load_prepared, make_simulator
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from pipeline.sim.resistance import ResistanceModel
 
 
 @dataclass(frozen=True)
@@ -39,6 +41,8 @@ class CollectConfig:
 
 def run(cfg: CollectConfig, sim_cfg: ResistanceModel, clouds_dir: Path, seed: int) -> pd.DataFrame:
     """Collect the initial data set of one seed; returns its table (``episode = 0``)."""
+    from pipeline.algorithms.mbrl import collect_initial
+
     obj = load_prepared(clouds_dir, cfg.object)
     sim_rng, draw_rng = generators([seed, 1], 2)
     sim = make_simulator(obj, sim_cfg, sim_rng)
@@ -63,6 +67,10 @@ def command(
     timing: Path | None = typer.Option(None, help=TIMING_HELP),
 ) -> None:
     """Execute N_init random cutting surfaces on a fresh workpiece and save them."""
+    import mlflow
+
+    from pipeline.sim.resistance import ResistanceModel
+
     cfg = load_section(params, "collect", CollectConfig)
     sim_cfg = load_section(params, "sim", ResistanceModel)
     with tracking.stage_run(

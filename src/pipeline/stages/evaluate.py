@@ -3,33 +3,28 @@
 Proposed uses the last two episodes' CSDM of each seed (6 runs); Random, Geometric and
 Proposed-GT run 6 times too; run r of every method meets the same simulator noise. Writes
 ``reports/metrics/<object>.json`` (``dvc metrics show``), the mean/std curves as CSV
-(``dvc plots show``) and every step of every run as parquet (for the report).
+(``dvc plots show``) and every step of every run as parquet (for the report). Each (method,
+run) is one MLflow run, open while its episode runs, its shape error logged step by step.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import mlflow
 import numpy as np
-import pandas as pd
 import typer
 
 from pipeline import tracking
-from pipeline.algorithms.episode import Episode
-from pipeline.algorithms.evaluation import run_methods, summarize
-from pipeline.algorithms.policies import METHODS, MPCPolicy, Policy, RandomPolicy
 from pipeline.config import as_dict, check_range, load_section
 from pipeline.errors import InputError
 from pipeline.io.atomic import atomic_path, write_json_atomic
 from pipeline.io.clouds import write_cloud
-from pipeline.models.csdm import CSDM
-from pipeline.models.deviation import TrueDeviation, ZeroDeviation
-from pipeline.sim.resistance import ResistanceModel
 from pipeline.stages.common import TIMING_HELP, console, fail_cleanly, progress, records_time
 from pipeline.stages.mbrl import MBRLConfig
 from pipeline.stages.shared import (
@@ -41,6 +36,36 @@ from pipeline.stages.shared import (
     make_simulator,
     run_tag,
 )
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from pipeline.algorithms.episode import Episode
+    from pipeline.algorithms.policies import Policy
+    from pipeline.models.csdm import CSDM
+    from pipeline.sim.resistance import ResistanceModel
+    from pipeline.sim.simulator import GrindingSimulator
+
+LogMetric = Callable[[str, float, int], None]
+"""``log(name, value, step)``: one metric of one step, recorded as it happens."""
+
+EpisodeRecord = Callable[[str, int], contextlib.AbstractContextManager[LogMetric]]
+"""``record(method, r)`` opens the record of run ``r`` of a method (in the commands, an MLflow
+run) for as long as its episode runs, and gives the :data:`LogMetric` into it."""
+
+
+@contextlib.contextmanager
+def no_record(method: str, r: int) -> Iterator[LogMetric]:
+    """An :data:`EpisodeRecord` that keeps nothing (the default, for tests and notebooks)."""
+    yield lambda name, value, step: None
+
+
+def all_methods() -> tuple[str, ...]:
+    """:data:`pipeline.algorithms.policies.METHODS`, read when a config is built (that module
+    imports torch, which ``--help`` must not)."""
+    from pipeline.algorithms.policies import METHODS
+
+    return METHODS
 
 
 @dataclass(frozen=True)
@@ -59,13 +84,15 @@ class EvaluateConfig:
     """Reference line this fraction above Proposed-GT's mean final error."""
     seed: int = 1000
     """Seed of the evaluation runs."""
-    methods: tuple[str, ...] = METHODS
+    methods: tuple[str, ...] = field(default_factory=all_methods)
     """Methods to compare."""
     first_step_plannings: int = 600
     """Plannings from the initial shape whose first plane the report's distribution shows
     (Geometric against Proposed; paper: 600). 0 skips it."""
 
     def validate(self) -> None:
+        from pipeline.algorithms.policies import METHODS
+
         check_range("evaluate.first_step_plannings", self.first_step_plannings, 0, 100_000)
         check_range("evaluate.steps", self.steps, 1, 10_000)
         check_range("evaluate.runs", self.runs, 2, 10_000)
@@ -133,6 +160,9 @@ def build_policies(
     alpha: float,
 ) -> dict[str, list[Policy]]:
     """One policy per run and method; they share one cost evaluator (the target is the same)."""
+    from pipeline.algorithms.policies import MPCPolicy, RandomPolicy
+    from pipeline.models.deviation import TrueDeviation, ZeroDeviation
+
     evaluator = make_evaluator(mpc_cfg, obj)
     own = make_mpc(mpc_cfg, obj, alpha, obj.initial_error, evaluator)
     policies: dict[str, list[Policy]] = {}
@@ -165,8 +195,17 @@ def evaluate_object(
     seed: int,
     margin: float,
     label: str,
+    record: EpisodeRecord = no_record,
 ) -> tuple[dict[str, Any], Any, Any, dict[str, list[Episode]]]:
-    """Run all methods on one object and summarise; returns (metrics, curves, steps, episodes)."""
+    """Run all methods on one object and summarise; returns (metrics, curves, steps, episodes).
+
+    Run ``r`` of every method meets simulator ``r``'s noise. Each run is recorded by
+    ``record(method, r)`` while it runs: ``shape_error`` at t = 0..T as each step ends, then
+    ``final_shape_error`` and ``protective_stops``.
+    """
+    from pipeline.algorithms.episode import run_episode
+    from pipeline.algorithms.evaluation import summarize
+
     policies = build_policies(methods, obj, mpc_cfg, sim_cfg, csdms, runs, alpha)
 
     def make_sim(r: int):
@@ -176,15 +215,28 @@ def evaluate_object(
         return np.random.default_rng([seed, r, 1 + methods.index(method)])
 
     total = sum(len(p) for p in policies.values()) * steps
+    episodes: dict[str, list[Episode]] = {m: [] for m in policies}
     with progress() as bar:
         task = bar.add_task(f"{label} {obj.name}", total=total)
-        done = {"n": 0}
+        done = 0
+        for method, policy_runs in policies.items():
+            for r, policy in enumerate(policy_runs):
+                bar.update(task, description=f"{label} {obj.name}: {method} run {r + 1}")
+                sim = make_sim(r)
+                with record(method, r) as log:
+                    log("shape_error", sim.shape_error(), 0)
 
-        def on_step(method: str, r: int, t: int) -> None:
-            done["n"] += 1
-            bar.update(task, completed=done["n"], description=f"{label} {obj.name}: {method} run {r + 1}")
+                    def on_step(
+                        t: int, base: int = done, sim: GrindingSimulator = sim, log: LogMetric = log
+                    ) -> None:
+                        bar.update(task, completed=base + t)
+                        log("shape_error", sim.shape_error(), t)  # = the step's own, just computed
 
-        episodes = run_methods(make_sim, policies, steps, plan_rng, on_step)
+                    e = run_episode(sim, policy, steps, plan_rng(method, r), on_step)
+                    log("final_shape_error", float(e.errors[-1]), 0)
+                    log("protective_stops", float(e.steps["protective_stop"].sum()), 0)
+                episodes[method].append(e)
+                done += steps
     data_steps = {"Proposed": max((c.data_steps for c in csdms), default=0)}
     metrics, curves, table = summarize(episodes, margin, data_steps)
     metrics["object"] = obj.name
@@ -199,6 +251,8 @@ def first_actions(
 
     Proposed cycles through its CSDMs. Returns columns ``method, roll, pitch, z``.
     """
+    import pandas as pd
+
     rows = []
     chosen = [m for m in methods if m in policies and m in ("Geometric", "Proposed")]
     with progress() as bar:
@@ -212,17 +266,17 @@ def first_actions(
     return pd.DataFrame(rows, columns=["method", "roll", "pitch", "z"])
 
 
-def log_runs(
-    stage: str, obj_name: str, episodes: dict[str, list[Episode]], config: dict[str, Any], seed: int
-) -> None:
-    """One MLflow run per (method, run) with the shape error per step."""
-    for method, eps in episodes.items():
-        for r, e in enumerate(eps):
-            tags = {"object": obj_name, "method": method, "seed": str(seed + r), "run": str(r)}
-            with tracking.stage_run(stage, f"{stage}-{obj_name}-{method}-run{r}", config, tags):
-                tracking.log_curve("shape_error", e.errors)
-                mlflow.log_metric("final_shape_error", float(e.errors[-1]))
-                mlflow.log_metric("protective_stops", float(e.steps["protective_stop"].sum()))
+def mlflow_record(stage: str, obj_name: str, config: dict[str, Any], seed: int) -> EpisodeRecord:
+    """An :data:`EpisodeRecord` that makes each (method, run) an MLflow run of the stage's
+    experiment, open while its episode runs."""
+
+    @contextlib.contextmanager
+    def record(method: str, r: int) -> Iterator[LogMetric]:
+        tags = {"object": obj_name, "method": method, "seed": str(seed + r), "run": str(r)}
+        with tracking.stage_run(stage, f"{stage}-{obj_name}-{method}-run{r}", config, tags):
+            yield tracking.log_step
+
+    return record
 
 
 def write_outputs(
@@ -284,6 +338,8 @@ def command(
     timing: Path | None = typer.Option(None, help=TIMING_HELP),
 ) -> None:
     """Compare Random, Geometric, Proposed and Proposed-GT on the training object."""
+    from pipeline.sim.resistance import ResistanceModel
+
     started = time.perf_counter()
     cfg = load_section(params, "evaluate", EvaluateConfig)
     mbrl_cfg = load_section(params, "mbrl", MBRLConfig)
@@ -292,17 +348,16 @@ def command(
     obj = load_prepared(clouds_dir, cfg.object)
     per_seed = max(1, cfg.runs // len(mbrl_cfg.seeds))
     csdms = load_trained(models_dir, mbrl_cfg.seeds, cfg.alpha, per_seed) if "Proposed" in cfg.methods else []
-    metrics, curves, table, episodes = evaluate_object(
-        obj, cfg.methods, mpc_cfg, sim_cfg, csdms, cfg.runs, cfg.steps, cfg.alpha, cfg.seed,
-        cfg.reference_margin, "evaluate",
-    )  # fmt: skip
     config = {
         "evaluate": as_dict(cfg),
         "mpc": as_dict(mpc_cfg),
         "sim": as_dict(sim_cfg),
         "mbrl.seeds": mbrl_cfg.seeds,
     }
-    log_runs("evaluate", obj.name, episodes, config, cfg.seed)
+    metrics, curves, table, episodes = evaluate_object(
+        obj, cfg.methods, mpc_cfg, sim_cfg, csdms, cfg.runs, cfg.steps, cfg.alpha, cfg.seed,
+        cfg.reference_margin, "evaluate", mlflow_record("evaluate", obj.name, config, cfg.seed),
+    )  # fmt: skip
     if cfg.first_step_plannings:
         policies = build_policies(cfg.methods, obj, mpc_cfg, sim_cfg, csdms, cfg.runs, cfg.alpha)
         table_first = first_actions(policies, obj, cfg.first_step_plannings, cfg.seed, cfg.methods)

@@ -9,16 +9,21 @@ keys of ``A.json``, ``<curves-dir>/<object>.csv`` and ``<runs-dir>/<object>.parq
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import typer
 
-from pipeline.algorithms.policies import METHODS
 from pipeline.config import as_dict, check_range, load_section
-from pipeline.sim.resistance import ResistanceModel
 from pipeline.stages.common import TIMING_HELP, fail_cleanly, records_time
-from pipeline.stages.evaluate import evaluate_object, load_trained, log_runs, print_summary, write_outputs
+from pipeline.stages.evaluate import (
+    all_methods,
+    evaluate_object,
+    load_trained,
+    mlflow_record,
+    print_summary,
+    write_outputs,
+)
 from pipeline.stages.mbrl import MBRLConfig
 from pipeline.stages.shared import MPCConfig, load_prepared
 
@@ -39,10 +44,12 @@ class GeneralizeConfig:
     """Reference line this fraction above Proposed-GT's mean final error."""
     seed: int = 2000
     """Seed of the runs."""
-    methods: tuple[str, ...] = METHODS
+    methods: tuple[str, ...] = field(default_factory=all_methods)
     """Methods to compare."""
 
     def validate(self) -> None:
+        from pipeline.algorithms.policies import METHODS
+
         if not self.objects:
             raise ValueError("generalize.objects must not be empty")
         check_range("generalize.steps", self.steps, 1, 10_000)
@@ -74,6 +81,8 @@ def command(
     timing: Path | None = typer.Option(None, help=TIMING_HELP),
 ) -> None:
     """Use the training object's CSDM unchanged on other objects, beside the other methods."""
+    from pipeline.sim.resistance import ResistanceModel
+
     cfg = load_section(params, "generalize", GeneralizeConfig)
     mbrl_cfg = load_section(params, "mbrl", MBRLConfig)
     mpc_cfg = load_section(params, "mpc", MPCConfig)
@@ -94,9 +103,8 @@ def command(
         started = time.perf_counter()
         metrics, curves, table, episodes = evaluate_object(
             obj, cfg.methods, mpc_cfg, sim_cfg, csdms, runs, cfg.steps, cfg.alpha, cfg.seed,
-            cfg.reference_margin, "generalize",
+            cfg.reference_margin, "generalize", mlflow_record("generalize", obj.name, config, cfg.seed),
         )  # fmt: skip
-        log_runs("generalize", obj.name, episodes, config, cfg.seed)
         metrics["elapsed_s"] = round(time.perf_counter() - started, 1)
         write_outputs(
             metrics, curves, table, episodes,

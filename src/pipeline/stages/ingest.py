@@ -16,10 +16,9 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 import typer
 from rich.progress import TaskID
 
@@ -27,14 +26,17 @@ from pipeline.config import load_section
 from pipeline.errors import InputError
 from pipeline.io.atomic import atomic_path, write_json_atomic
 from pipeline.io.bags import read_session
-from pipeline.perception.registration import ReferenceSurface
-from pipeline.perception.steps import STEP_TABLE_COLUMNS, ingest_session, summarize_table
 from pipeline.stages.cell_setup import RecordingConfig, group_sessions, load_object_meshes
 from pipeline.stages.common import TIMING_HELP, console, fail_cleanly, progress, records_time
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 
 def read_truth(paths: list[Path]) -> dict[str, pd.DataFrame]:
     """Truth side files of ``grind record``: session name -> its per-step truth table."""
+    import pandas as pd
+
     truth = {}
     for path in paths:
         try:
@@ -123,6 +125,11 @@ def command(
     timing: Path | None = typer.Option(None, help=TIMING_HELP),
 ) -> None:
     """Read grinding-cell recordings and write their step table (RECORDING.md)."""
+    import pandas as pd
+
+    from pipeline.perception.registration import ReferenceSurface
+    from pipeline.perception.steps import STEP_TABLE_COLUMNS, ingest_session, summarize_table
+
     cfg = load_section(params, "recording", RecordingConfig)
     meshes = load_object_meshes(params, object_name)
     truths = read_truth(truth)

@@ -4,6 +4,7 @@ Writes, into ``--out-dir`` (replaced whole, atomically): each episode's CSDM in 
 model format (``episode_XX/``), all data so far (``data.parquet``), the learning curve
 (``learning_curve.csv``) and ``registered.json`` (the final CSDM's registered name and
 version). ``--curve`` gets the learning curve as JSON for ``dvc metrics``/``dvc plots``.
+One MLflow run holds the episodes; each episode's shape error arrives in it step by step.
 """
 
 from __future__ import annotations
@@ -12,17 +13,14 @@ import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import mlflow
-import pandas as pd
 import typer
 
 from pipeline import tracking
-from pipeline.algorithms.mbrl import EpisodeOutcome, run_mbrl
 from pipeline.config import as_dict, check_range, load_section
 from pipeline.errors import InputError
 from pipeline.io.atomic import atomic_dir, write_json_atomic
-from pipeline.sim.resistance import ResistanceModel
 from pipeline.stages.collect import CollectConfig
 from pipeline.stages.common import TIMING_HELP, console, fail_cleanly, progress, records_time
 from pipeline.stages.shared import (
@@ -35,6 +33,11 @@ from pipeline.stages.shared import (
     registry_alias,
     run_tag,
 )
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from pipeline.algorithms.mbrl import EpisodeOutcome
 
 
 @dataclass(frozen=True)
@@ -61,6 +64,8 @@ class MBRLConfig:
 
 def read_data(path: Path) -> pd.DataFrame:
     """A collect/mbrl parquet table; a missing or corrupt file is one clear line."""
+    import pandas as pd
+
     if not path.is_file():
         raise InputError("data file not found (run `grind collect` first)", path)
     try:
@@ -86,6 +91,12 @@ def command(
     timing: Path | None = typer.Option(None, help=TIMING_HELP),
 ) -> None:
     """Run the MBRL episodes of one initial data set and one alpha, logging to MLflow."""
+    import mlflow
+    import pandas as pd
+
+    from pipeline.algorithms.mbrl import run_mbrl
+    from pipeline.sim.resistance import ResistanceModel
+
     started = time.perf_counter()
     collect_cfg = load_section(params, "collect", CollectConfig)
     cfg = load_section(params, "mbrl", MBRLConfig)
@@ -97,7 +108,8 @@ def command(
     tag = run_tag(seed, alpha)
     sim_rng, loop_rng = generators([seed, 2, round(alpha * 1000)], 2)
     sim = make_simulator(obj, sim_cfg, sim_rng)
-    mpc = make_mpc(mpc_cfg, obj, alpha, obj.initial_error)
+    initial_error = obj.initial_error
+    mpc = make_mpc(mpc_cfg, obj, alpha, initial_error)
     config = {
         "collect": as_dict(collect_cfg), "mbrl": as_dict(cfg), "mpc": as_dict(mpc_cfg),
         "csdm": as_dict(csdm_cfg), "sim": as_dict(sim_cfg), "seed": seed, "alpha": alpha,
@@ -115,10 +127,13 @@ def command(
         curve_rows: list[dict[str, float]] = []
         uris: dict[int, str] = {}
 
+        def on_step(e: int, t: int) -> None:
+            bar.update(task, completed=(e - 1) * cfg.steps + t)
+            tracking.log_step(f"shape_error_ep{e:02d}", sim.shape_error(), t)  # = the step's own
+
         def on_episode(outcome: EpisodeOutcome) -> None:
             e = outcome.episode
             errors = outcome.result.errors
-            tracking.log_curve(f"shape_error_ep{e:02d}", errors)
             mlflow.log_metric("learning_curve", float(errors[-1]), step=e)
             mlflow.log_metric("data_steps", float((~outcome.data["protective_stop"]).sum()), step=e)
             tracking.save_csdm(outcome.csdm, tmp / f"episode_{e:02d}")
@@ -128,11 +143,13 @@ def command(
             console.print(
                 f"mbrl {tag}: episode {e}: shape error {errors[0]:.3f} -> {errors[-1]:.3f}, {stops} stops"
             )
+            if e < cfg.n_episodes:  # the next episode starts now, on a fresh workpiece
+                tracking.log_step(f"shape_error_ep{e + 1:02d}", initial_error, 0)
 
+        tracking.log_step("shape_error_ep01", initial_error, 0)
         outcomes = run_mbrl(
             initial, sim, mpc, csdm_cfg.inputs, cfg.n_episodes, cfg.steps, csdm_cfg.n_restarts, loop_rng,
-            on_episode=on_episode,
-            on_step=lambda e, t: bar.update(task, completed=(e - 1) * cfg.steps + t), stop_c=csdm_cfg.stop_c,
+            on_episode=on_episode, on_step=on_step, stop_c=csdm_cfg.stop_c,
         )  # fmt: skip
         final = outcomes[-1]
         final.data.to_parquet(tmp / "data.parquet", index=False)
@@ -143,7 +160,7 @@ def command(
             "object": collect_cfg.object, "run_id": run.info.run_id,
             "episode": final.episode, "inputs": list(csdm_cfg.inputs),
             "data_steps": int((~final.data["protective_stop"]).sum()),
-            "reference_error": obj.initial_error,
+            "reference_error": initial_error,
         }  # fmt: skip
         (tmp / "registered.json").write_text(json.dumps(registered, indent=2) + "\n", encoding="utf-8")
     write_json_atomic(

@@ -12,20 +12,22 @@ These are the meshes params.yaml's ``objects`` section names for ``grind prepare
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
-import trimesh
 import typer
-from trimesh.exchange.stl import export_stl
 
 from pipeline.errors import InputError
 from pipeline.io.atomic import atomic_path
-from pipeline.objects.cad import OBJECT_NAMES, build_object
 from pipeline.stages.common import console, fail_cleanly
+
+if TYPE_CHECKING:
+    import trimesh
 
 
 def write_stl(path: Path, mesh: trimesh.Trimesh) -> Path:
     """Write a mesh as binary STL, atomically."""
+    from trimesh.exchange.stl import export_stl
+
     with atomic_path(path) as tmp:
         tmp.write_bytes(export_stl(mesh))
     return path
@@ -35,13 +37,17 @@ def write_stl(path: Path, mesh: trimesh.Trimesh) -> Path:
 def command(
     names: Annotated[
         list[str] | None,
-        typer.Argument(help=f"Objects to build (default: all of {', '.join(OBJECT_NAMES)})."),
+        # The names of pipeline.objects.cad.OBJECT_NAMES, written out: that module imports
+        # trimesh, which --help must not (tests/test_cli_help.py checks they agree).
+        typer.Argument(help="Objects to build (default: all of A, B, C)."),
     ] = None,
     out_dir: Annotated[
         Path, typer.Option(help="Folder for <name>_initial.stl and <name>_target.stl.")
     ] = Path("data/objects"),
 ) -> None:
     """Build the CAD meshes of objects A, B and C and write them as binary STL (mm)."""
+    from pipeline.objects.cad import OBJECT_NAMES, build_object
+
     chosen = list(names) if names else list(OBJECT_NAMES)
     unknown = [n for n in chosen if n not in OBJECT_NAMES]
     if unknown:

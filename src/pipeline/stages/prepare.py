@@ -20,23 +20,21 @@ import re
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import numpy as np
-import trimesh
 import typer
 
 from pipeline.config import check_range, from_mapping, read_params
 from pipeline.constants import Z_RANGE_MARGIN_MM
 from pipeline.errors import InputError
-from pipeline.geometry.chamfer import chamfer
 from pipeline.io.atomic import write_json_atomic
 from pipeline.io.clouds import write_cloud
-from pipeline.io.meshes import check_inside, load_mesh
-from pipeline.objects.bounds import action_bounds
-from pipeline.objects.sampling import sample_surface_even
 from pipeline.stages.common import TIMING_HELP, console, fail_cleanly, progress, records_time
 from pipeline.types import Cloud
+
+if TYPE_CHECKING:
+    import trimesh
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 """Object names become folder names: letters, digits, ``_ . -``, not starting with a dot."""
@@ -153,6 +151,10 @@ def prepare_object(
         target}, initial_shape_error`` (Chamfer of the initial cloud against the target
         cloud, mm^2) and ``action_bounds {lower, upper, z_source, tilt_grid, z_margin_mm}``.
     """
+    from pipeline.geometry.chamfer import chamfer
+    from pipeline.objects.bounds import action_bounds
+    from pipeline.objects.sampling import sample_surface_even
+
     initial_rng, target_rng = rng.spawn(2)
     initial = sample_surface_even(initial_mesh, config.n_points, initial_rng, config.oversample)
     target = sample_surface_even(target_mesh, config.n_points, target_rng, config.oversample)
@@ -225,6 +227,8 @@ def command(
     timing: Annotated[Path | None, typer.Option(help=TIMING_HELP)] = None,
 ) -> None:
     """Check each object's CAD meshes, sample its point clouds and write them with metadata."""
+    from pipeline.io.meshes import check_inside, load_mesh
+
     raw = read_params(params)
     config = from_mapping(PrepareConfig, raw.get("prepare"), "prepare", params)
     entries = load_objects(raw, params)

@@ -24,7 +24,6 @@ from pipeline.errors import InputError
 from pipeline.io.clouds import read_cloud
 from pipeline.stages.common import console, fail_cleanly
 from pipeline.types import Cloud
-from pipeline.viz.render import render_views
 
 
 @contextlib.contextmanager
@@ -91,6 +90,8 @@ def command(
     ] = Path("data/clouds"),
 ) -> None:
     """Render a point cloud as a PNG: top and isometric views, material, target and base coloured."""
+    from pipeline.viz.render import render_views
+
     if (cloud is None) == (object_name is None):
         raise InputError("give exactly one of --cloud PATH or --object NAME")
     if object_name is not None:

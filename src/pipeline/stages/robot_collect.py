@@ -12,8 +12,6 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import mlflow
-import pandas as pd
 import typer
 
 from pipeline import tracking
@@ -34,7 +32,9 @@ def command(
     timing: Path | None = typer.Option(None, help=TIMING_HELP),
 ) -> None:
     """Record and ingest the random initial cuts of one seed on the virtual robot cell."""
+    import mlflow
     import numpy as np
+    import pandas as pd
 
     from pipeline.algorithms.cell_session import RandomVolumePolicy
 

@@ -7,7 +7,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from pipeline.config import check_range, load_section
-from pipeline.models.csdm import INPUT_COLUMNS
 
 if TYPE_CHECKING:
     from pipeline.algorithms.cell_lab import CellLab
@@ -56,6 +55,8 @@ class RobotConfig:
     """Methods to compare."""
 
     def validate(self) -> None:
+        from pipeline.models.csdm import INPUT_COLUMNS
+
         if not self.seeds:
             raise ValueError("robot.seeds must not be empty")
         check_range("robot.n_init", self.n_init, 2, 100_000)

@@ -9,7 +9,8 @@ of every method meets the same cell noise. The reference line lies ``robot.refer
 above Proposed's mean final error (a real cell has no ground truth, so no Proposed-GT).
 Writes the metrics (same per-method keys as the simulation's, plus ``protective_stops_mean``
 and the cell's truth ``true_final_shape_error_mean``), curves, every step of every run, and the
-final state of each method's first run with the visible target.
+final state of each method's first run with the visible target. Each (method, run) is one
+MLflow run, open while its session is ground, recorded and ingested.
 """
 
 from __future__ import annotations
@@ -20,7 +21,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 import typer
 
 from pipeline.config import as_dict, load_section
@@ -93,6 +93,8 @@ def command(
     timing: Path | None = typer.Option(None, help=TIMING_HELP),
 ) -> None:
     """Compare Random, Geometric, Proposed and Proposed-2in on the virtual robot cell."""
+    import pandas as pd
+
     from pipeline import tracking
     from pipeline.algorithms.cell_lab import episode_from_session
     from pipeline.algorithms.policies import MPCPolicy, Policy, RandomPolicy
@@ -120,6 +122,7 @@ def command(
                       float(reference["reference_error"]))  # fmt: skip
             policies[m] = [MPCPolicy(m, own, c) for c, _ in csdms]
             data_steps[m] = max(n for _, n in csdms)
+    config = {"robot": as_dict(cfg), "cell_planning": as_dict(setup.planning), "mpc": as_dict(setup.mpc_cfg)}
     episodes: dict[str, list[Any]] = {m: [] for m in policies}
     with progress() as bar:
         task = bar.add_task(
@@ -134,21 +137,23 @@ def command(
                     bar.update(task, completed=base + t)
 
                 rng = np.random.default_rng([cfg.seed, r, 1 + mi])
-                rec, table = lab.session(policy, steps, [cfg.seed, r], rng, bags_dir / f"{m}-run{r}", on_step)
+                tags = {"object": object_name, "method": m, "run": str(r)}
+                with tracking.stage_run(
+                    "robot-evaluate", f"robot-evaluate-{object_name}-{m}-run{r}", config, tags
+                ):
+                    rec, table = lab.session(
+                        policy, steps, [cfg.seed, r], rng, bags_dir / f"{m}-run{r}", on_step
+                    )
+                    episode = episode_from_session(rec, table)
+                    # Measured from the session's scans, which the session returns when it ends.
+                    tracking.log_curve("shape_error", episode.errors)
                 done += steps
-                episodes[m].append(episode_from_session(rec, table))
+                episodes[m].append(episode)
     out = robot_metrics(episodes, cfg.reference_margin, data_steps)
     metrics = out["metrics"]
     metrics.update(object=object_name, initial_shape_error=float(episodes[cfg.methods[0]][0].errors[0]),
                    elapsed_s=round(time.perf_counter() - started, 1))  # fmt: skip
-    config = {"robot": as_dict(cfg), "cell_planning": as_dict(setup.planning), "mpc": as_dict(setup.mpc_cfg)}
     for m, eps in episodes.items():
-        for r, e in enumerate(eps):
-            tags = {"object": object_name, "method": m, "run": str(r)}
-            with tracking.stage_run(
-                "robot-evaluate", f"robot-evaluate-{object_name}-{m}-run{r}", config, tags
-            ):
-                tracking.log_curve("shape_error", e.errors)
         write_cloud(shapes_dir / f"{m}.ply", eps[0].final_cloud)
     write_cloud(shapes_dir / "target.ply", lab.targets.visible)
     with atomic_path(curves_out) as tmp:

@@ -14,7 +14,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import mlflow
 import typer
 
 from pipeline import tracking
@@ -41,6 +40,8 @@ def command(
     timing: Path | None = typer.Option(None, help=TIMING_HELP),
 ) -> None:
     """Run robot MBRL of one input set and seed, every episode recorded and ingested."""
+    import mlflow
+
     from pipeline.algorithms.cell_lab import RobotEpisode, run_robot_mbrl
 
     cfg = load_section(params, "robot", RobotConfig)

@@ -2,29 +2,30 @@
 
 Each params section is a frozen dataclass with a docstring per field; the builders turn a
 config plus prepared data into runtime objects (simulator, MPC), in the CLI layer only.
+
+The configs are imported by every method stage to build its ``--help``: the builders import
+what they build (scikit-learn, torch, numba, SciPy) inside, when a command runs.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from pipeline.config import check_range
 from pipeline.errors import InputError
-from pipeline.geometry import chamfer
 from pipeline.io.clouds import read_cloud
 from pipeline.io.metadata import read_meta
-from pipeline.models.csdm import INPUT_COLUMNS
-from pipeline.models.stop import DEFAULT_C
-from pipeline.planning.mpc import MPC
-from pipeline.planning.optimizers import make_optimizer
-from pipeline.planning.rollout import RolloutEvaluator
-from pipeline.sim.resistance import ResistanceModel
-from pipeline.sim.simulator import GrindingSimulator
 from pipeline.types import Cloud, FloatArray
+
+if TYPE_CHECKING:
+    from pipeline.planning.mpc import MPC
+    from pipeline.planning.rollout import RolloutEvaluator
+    from pipeline.sim.resistance import ResistanceModel
+    from pipeline.sim.simulator import GrindingSimulator
 
 
 @dataclass(frozen=True)
@@ -63,6 +64,14 @@ class MPCConfig:
         check_range("mpc.cem_elite_frac", self.cem_elite_frac, 1e-6, 1.0)
 
 
+def _default_stop_c() -> float:
+    """:data:`pipeline.models.stop.DEFAULT_C`, read when a config is built (that module imports
+    scikit-learn, which ``--help`` must not)."""
+    from pipeline.models.stop import DEFAULT_C
+
+    return DEFAULT_C
+
+
 @dataclass(frozen=True)
 class CSDMConfig:
     """params.yaml section ``csdm``."""
@@ -71,11 +80,13 @@ class CSDMConfig:
     """Input columns: simulation ``[V_geom, roll]``; real robot ``[V_geom, w, h, d, roll, pitch]``."""
     n_restarts: int = 1
     """Restarts of the GP marginal-likelihood optimiser per fit."""
-    stop_c: float = DEFAULT_C
+    stop_c: float = field(default_factory=_default_stop_c)
     """Inverse L2 strength of the logistic protective-stop model (larger: a sharper boundary
     from fewer stops)."""
 
     def validate(self) -> None:
+        from pipeline.models.csdm import INPUT_COLUMNS
+
         bad = [name for name in self.inputs if name not in INPUT_COLUMNS]
         if bad or not self.inputs:
             raise ValueError(
@@ -99,6 +110,8 @@ class PreparedObject:
     @property
     def initial_error(self) -> float:
         """``d_CD(initial, target)``, mm^2."""
+        from pipeline.geometry import chamfer
+
         return float(chamfer(self.initial, self.target))
 
 
@@ -121,11 +134,15 @@ def load_prepared(clouds_dir: Path, name: str) -> PreparedObject:
 def make_simulator(
     obj: PreparedObject, model: ResistanceModel, rng: np.random.Generator
 ) -> GrindingSimulator:
+    from pipeline.sim.simulator import GrindingSimulator
+
     return GrindingSimulator(obj.initial, obj.target, model, rng)
 
 
 def make_evaluator(cfg: MPCConfig, obj: PreparedObject) -> RolloutEvaluator:
     """The cost of the MPC for an object's target."""
+    from pipeline.planning.rollout import RolloutEvaluator
+
     return RolloutEvaluator(obj.target, cfg.overcut_penalty, cfg.backend, stop_penalty=cfg.stop_penalty)
 
 
@@ -137,6 +154,9 @@ def make_mpc(
     evaluator: RolloutEvaluator | None = None,
 ) -> MPC:
     """The MPC for an object; ``reference_error`` is d_CD(s_L_init, s_L_target) of the CSDM's shape."""
+    from pipeline.planning.mpc import MPC
+    from pipeline.planning.optimizers import make_optimizer
+
     optimizer = make_optimizer(cfg.optimizer, cfg.n_samples, cfg.cem_iterations, cfg.cem_elite_frac)
     ev = evaluator or make_evaluator(cfg, obj)
     return MPC(ev, optimizer, obj.lower, obj.upper, cfg.horizon, alpha, cfg.beta, reference_error)

@@ -10,20 +10,21 @@ where ``grind plan --model DIR`` finds it. ``--register NAME --alias ALIAS`` als
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import mlflow
 import numpy as np
-import pandas as pd
 import typer
 
 from pipeline import tracking
-from pipeline.algorithms.mbrl import train_csdm
 from pipeline.config import as_dict, load_section
 from pipeline.errors import InputError
-from pipeline.models.csdm import CSDM, INPUT_COLUMNS
-from pipeline.perception.steps import csdm_table
 from pipeline.stages.common import TIMING_HELP, console, fail_cleanly, records_time
 from pipeline.stages.shared import CSDMConfig
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from pipeline.models.csdm import CSDM
 
 REQUIRED = ("session", "step", "usable", "protective_stop", "deviation_mm")
 """Columns of :data:`~pipeline.perception.steps.STEP_TABLE_COLUMNS` a table must have."""
@@ -31,6 +32,8 @@ REQUIRED = ("session", "step", "usable", "protective_stop", "deviation_mm")
 
 def read_step_tables(paths: list[Path]) -> pd.DataFrame:
     """Step tables of ``grind ingest``, concatenated; a missing or foreign file is one line."""
+    import pandas as pd
+
     tables = []
     for path in paths:
         if not path.is_file():
@@ -50,6 +53,9 @@ def fit_from_tables(
     table: pd.DataFrame, inputs: tuple[str, ...], cfg: CSDMConfig, rng: np.random.Generator, source: Path
 ) -> tuple[CSDM, pd.DataFrame]:
     """The CSDM of the usable steps of ``table``; returns it and its training data set."""
+    from pipeline.algorithms.mbrl import train_csdm
+    from pipeline.perception.steps import csdm_table
+
     data = csdm_table(table, inputs)
     free = int((~data["protective_stop"]).sum())
     if free < 2:
@@ -72,6 +78,10 @@ def command(
     timing: Path | None = typer.Option(None, help=TIMING_HELP),
 ) -> None:
     """Train a CSDM on ingested recordings and save it for `grind plan`."""
+    import mlflow
+
+    from pipeline.models.csdm import INPUT_COLUMNS
+
     cfg = load_section(params, "csdm", CSDMConfig)
     names = tuple(n.strip() for n in inputs.split(",")) if inputs else cfg.inputs
     unknown = [n for n in names if n not in INPUT_COLUMNS]
