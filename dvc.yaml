@@ -47,6 +47,7 @@ stages:
       --data data/collect/seed${item.seed}.parquet --seed ${item.seed} --alpha ${item.alpha}
       --out-dir models/csdm/${collect.object}/seed${item.seed}-alpha${item.alpha}
       --curve reports/mbrl/seed${item.seed}-alpha${item.alpha}.json
+      --headline reports/headline/mbrl/seed${item.seed}-alpha${item.alpha}.json
       --timing reports/timings/mbrl-seed${item.seed}-alpha${item.alpha}.json
     deps:
       - data/clouds
@@ -68,8 +69,10 @@ stages:
       - models/csdm/${collect.object}/seed${item.seed}-alpha${item.alpha}
       - reports/timings/mbrl-seed${item.seed}-alpha${item.alpha}.json:
           cache: false
-    metrics:
       - reports/mbrl/seed${item.seed}-alpha${item.alpha}.json:
+          cache: false
+    metrics:
+      - reports/headline/mbrl/seed${item.seed}-alpha${item.alpha}.json:
           cache: false
 
   evaluate:
@@ -81,6 +84,7 @@ stages:
       --runs-out reports/runs/${evaluate.object}.parquet
       --shapes-dir reports/shapes/${evaluate.object}
       --first-actions-out reports/first_actions/${evaluate.object}.csv
+      --headline-dir reports/headline/${evaluate.object}
       --timing reports/timings/evaluate.json
     deps:
       - data/clouds
@@ -102,8 +106,10 @@ stages:
       - reports/first_actions/${evaluate.object}.csv
       - reports/timings/evaluate.json:
           cache: false
-    metrics:
       - reports/metrics/${evaluate.object}.json:
+          cache: false
+    metrics:
+      - reports/headline/${evaluate.object}:
           cache: false
     plots:
       - reports/curves/${evaluate.object}.csv:
@@ -116,7 +122,8 @@ stages:
         grind generalize --params params.yaml --object ${item} --clouds-dir data/clouds
         --models-dir models/csdm/${collect.object}
         --metrics-dir reports/metrics --curves-dir reports/curves --runs-dir reports/runs
-        --shapes-dir reports/shapes --timing reports/timings/generalize-${item}.json
+        --shapes-dir reports/shapes --headline-dir reports/headline
+        --timing reports/timings/generalize-${item}.json
       deps:
         - data/clouds
         - models/csdm/${collect.object}
@@ -137,8 +144,10 @@ stages:
         - reports/shapes/${item}
         - reports/timings/generalize-${item}.json:
             cache: false
-      metrics:
         - reports/metrics/${item}.json:
+            cache: false
+      metrics:
+        - reports/headline/${item}:
             cache: false
       plots:
         - reports/curves/${item}.csv:
@@ -185,6 +194,7 @@ stages:
       --data data/robot/collect/seed${item.seed}.parquet --bags-dir data/robot/mbrl/${item.inputs}-seed${item.seed}
       --out-dir models/robot/${robot.object}/${item.inputs}-seed${item.seed}
       --curve reports/robot/mbrl/${item.inputs}-seed${item.seed}.json
+      --headline reports/headline/robot-mbrl/${item.inputs}-seed${item.seed}.json
       --timing reports/timings/robot-mbrl-${item.inputs}-seed${item.seed}.json
     deps:
       - data/clouds
@@ -212,8 +222,10 @@ stages:
       - models/robot/${robot.object}/${item.inputs}-seed${item.seed}
       - reports/timings/robot-mbrl-${item.inputs}-seed${item.seed}.json:
           cache: false
-    metrics:
       - reports/robot/mbrl/${item.inputs}-seed${item.seed}.json:
+          cache: false
+    metrics:
+      - reports/headline/robot-mbrl/${item.inputs}-seed${item.seed}.json:
           cache: false
 
   robot-evaluate:
@@ -224,6 +236,7 @@ stages:
         --models-dir models/robot/${robot.object} --bags-dir data/robot/eval/${item}
         --metrics-out reports/metrics/robot-${item}.json --curves-out reports/curves/robot-${item}.csv
         --runs-out reports/runs/robot-${item}.parquet --shapes-dir reports/shapes/robot-${item}
+        --headline-dir reports/headline/robot-${item}
         --timing reports/timings/robot-evaluate-${item}.json
       deps:
         - data/clouds
@@ -251,8 +264,10 @@ stages:
         - reports/shapes/robot-${item}
         - reports/timings/robot-evaluate-${item}.json:
             cache: false
-      metrics:
         - reports/metrics/robot-${item}.json:
+            cache: false
+      metrics:
+        - reports/headline/robot-${item}:
             cache: false
       plots:
         - reports/curves/robot-${item}.csv:

@@ -80,12 +80,20 @@ def test_second_repro_does_nothing(project: tuple[Path, dict[str, str]]) -> None
     assert "Running stage" not in out
 
 
-def test_metrics_show_reads_the_metrics(project: tuple[Path, dict[str, str]]) -> None:
+def test_metrics_show_reads_the_headline_and_fits_a_terminal(project: tuple[Path, dict[str, str]]) -> None:
     work, env = project
     shown = json.loads(run(["dvc", "metrics", "show", "--json"], work, env))
-    text = json.dumps(shown)
-    for key in ("final_shape_error_mean", "p_value_vs_proposed", "steps_to_reference_mean"):
-        assert key in text
+    files = next(iter(shown.values()))["data"]
+    assert (
+        "reports/headline/A/Proposed.json" in files and "reports/headline/robot-B/Proposed-2in.json" in files
+    )
+    numbers = files["reports/headline/A/Proposed-GT.json"]["data"]
+    assert set(numbers) == {"final", "steps", "t1_rate_pct", "overcut_max_mm"}
+    full = json.loads((work / "reports/metrics/A.json").read_text())
+    assert numbers["final"] == round(full["Proposed-GT"]["final_shape_error_mean"], 4)
+    assert not any(path.startswith("reports/metrics/") for path in files)  # the full statistics are no metric
+    table = run(["dvc", "metrics", "show"], work, env)
+    assert max(len(line) for line in table.splitlines()) <= 200, table
 
 
 def test_temp_experiment_logs_to_the_workspace_store(project: tuple[Path, dict[str, str]]) -> None:
@@ -98,3 +106,5 @@ def test_temp_experiment_logs_to_the_workspace_store(project: tuple[Path, dict[s
     runs = mlflow.search_runs(experiment_names=["grind-evaluate"])
     assert len(runs) == before + 24  # 4 methods x 6 runs, in the workspace's store
     assert (runs["tags.dvc_experiment"] != "workspace").any()
+    changed = run(["dvc", "exp", "show", "--only-changed", "--no-pager"], work, env)
+    assert max(len(line) for line in changed.splitlines()) <= 200, changed

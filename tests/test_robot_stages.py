@@ -53,7 +53,8 @@ def test_a_corrupted_step_vanishes_from_the_training_data_with_its_problem_named
     session = read_session([project / "bags/session_00"])
     scans = list(session.scans)
     scans[2] = dataclasses.replace(scans[2], frame_id="camera")  # the scan after step 2 (and before 3)
-    write_session(project / "broken/session_00", dataclasses.replace(session, scans=tuple(scans)), "ros2-sqlite3")
+    broken_session = dataclasses.replace(session, scans=tuple(scans))
+    write_session(project / "broken/session_00", broken_session, "ros2-sqlite3")
     run("ingest", "broken/session_00", "bags/session_01", "--object", "A", "--out", "broken.parquet")
     broken = pd.read_parquet(project / "broken.parquet").set_index(["session", "step"])
     for step in (2, 3):
@@ -73,4 +74,5 @@ def test_a_corrupted_step_vanishes_from_the_training_data_with_its_problem_named
     assert {key for key in trained if key[0] == "episode_01"} <= {("episode_01", 1), ("episode_01", 2)}
     assert len(data) == len(trained)
     # The episode's rows came from its own bag, read back and ingested.
-    assert (project / "mbrl-bags/episode_01").is_dir() and (project / "mbrl-bags/episode_01.truth.json").is_file()
+    assert (project / "mbrl-bags/episode_01").is_dir()
+    assert (project / "mbrl-bags/episode_01.truth.json").is_file()

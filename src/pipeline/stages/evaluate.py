@@ -335,6 +335,7 @@ def command(
     first_actions_out: Path = typer.Option(
         Path("reports/first_actions/A.csv"), help="First planes of repeated plannings from the initial shape."
     ),
+    headline_dir: Path | None = typer.Option(None, help="Headline metrics, one JSON per method (for DVC)."),
     timing: Path | None = typer.Option(None, help=TIMING_HELP),
 ) -> None:
     """Compare Random, Geometric, Proposed and Proposed-GT on the training object."""
@@ -365,4 +366,8 @@ def command(
             table_first.to_csv(tmp, index=False)
     metrics["elapsed_s"] = round(time.perf_counter() - started, 1)
     write_outputs(metrics, curves, table, episodes, metrics_out, curves_out, runs_out, shapes_dir)
+    if headline_dir is not None:
+        from pipeline.io.headline import write_headline
+
+        write_headline(headline_dir, metrics)
     print_summary(metrics)

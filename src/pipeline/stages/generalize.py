@@ -78,6 +78,9 @@ def command(
     curves_dir: Path = typer.Option(Path("reports/curves"), help="Folder for <object>.csv."),
     runs_dir: Path = typer.Option(Path("reports/runs"), help="Folder for <object>.parquet."),
     shapes_dir: Path = typer.Option(Path("reports/shapes"), help="Folder for <object>/<method>.ply."),
+    headline_dir: Path | None = typer.Option(
+        None, help="Folder for <object>/<method>.json, the headline metrics (for DVC)."
+    ),
     timing: Path | None = typer.Option(None, help=TIMING_HELP),
 ) -> None:
     """Use the training object's CSDM unchanged on other objects, beside the other methods."""
@@ -111,4 +114,8 @@ def command(
             metrics_dir / f"{obj.name}.json", curves_dir / f"{obj.name}.csv",
             runs_dir / f"{obj.name}.parquet", shapes_dir / obj.name,
         )  # fmt: skip
+        if headline_dir is not None:
+            from pipeline.io.headline import write_headline
+
+            write_headline(headline_dir / obj.name, metrics)
         print_summary(metrics)

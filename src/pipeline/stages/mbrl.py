@@ -88,6 +88,9 @@ def command(
     alpha: float = typer.Option(3.0, help="Variance scale alpha."),
     out_dir: Path = typer.Option(Path("models/csdm/A/seed0-alpha3.0"), help="Folder for models and data."),
     curve: Path = typer.Option(Path("reports/mbrl/seed0-alpha3.0.json"), help="Learning curve JSON."),
+    headline: Path | None = typer.Option(
+        None, help="Headline metrics JSON: final learning-curve value, data size."
+    ),
     timing: Path | None = typer.Option(None, help=TIMING_HELP),
 ) -> None:
     """Run the MBRL episodes of one initial data set and one alpha, logging to MLflow."""
@@ -169,6 +172,10 @@ def command(
          "final_shape_error": curve_rows[-1]["shape_error"],
          "elapsed_s": round(time.perf_counter() - started, 1)},
     )  # fmt: skip
+    if headline is not None:
+        from pipeline.io.headline import write_curve_headline
+
+        write_curve_headline(headline, curve_rows[-1]["shape_error"], registered["data_steps"])
     console.print(
         f"mbrl: registered {model_name} v{version} as @{registry_alias(seed, alpha)}; models in {out_dir}"
     )

@@ -90,6 +90,7 @@ def command(
     shapes_dir: Path = typer.Option(
         Path("reports/shapes/robot-A"), help="Final state per method, visible target."
     ),
+    headline_dir: Path | None = typer.Option(None, help="Headline metrics, one JSON per method (for DVC)."),
     timing: Path | None = typer.Option(None, help=TIMING_HELP),
 ) -> None:
     """Compare Random, Geometric, Proposed and Proposed-2in on the virtual robot cell."""
@@ -162,6 +163,10 @@ def command(
     with atomic_path(runs_out) as tmp:
         pd.DataFrame(table).to_parquet(tmp, index=False)
     write_json_atomic(metrics_out, metrics)
+    if headline_dir is not None:
+        from pipeline.io.headline import write_headline
+
+        write_headline(headline_dir, metrics)
     print_robot_summary(metrics)
 
 

@@ -37,6 +37,9 @@ def command(
     bags_dir: Path = typer.Option(Path("data/robot/mbrl/6in-seed0"), help="Folder for the episodes' bags."),
     out_dir: Path = typer.Option(Path("models/robot/A/6in-seed0"), help="Folder for the models and data."),
     curve: Path = typer.Option(Path("reports/robot/mbrl/6in-seed0.json"), help="Learning curve JSON."),
+    headline: Path | None = typer.Option(
+        None, help="Headline metrics JSON: final learning-curve value, data size."
+    ),
     timing: Path | None = typer.Option(None, help=TIMING_HELP),
 ) -> None:
     """Run robot MBRL of one input set and seed, every episode recorded and ingested."""
@@ -114,4 +117,8 @@ def command(
          "learning_curve": rows,
          "final_shape_error": rows[-1]["shape_error"]},
     )  # fmt: skip
+    if headline is not None:
+        from pipeline.io.headline import write_curve_headline
+
+        write_curve_headline(headline, rows[-1]["shape_error"], registered["data_steps"])
     console.print(f"robot-mbrl: registered {model_name} v{version} as @{alias}; models in {out_dir}")
