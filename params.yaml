@@ -86,6 +86,7 @@ evaluate:
   seed: 1000                  # seeds of the evaluation runs (simulator noise and planning)
   methods: [Random, Geometric, Proposed, Proposed-GT]
   first_step_plannings: 600   # plannings from the initial shape for the first-plane distribution
+  overcut_tolerance_mm: 0.1   # a cut this shallow into the target is within a 3D printer's layer and sanding; deeper ruins the part
 
 # Generalization (paper, Figs. 9-10): the CSDM learned on collect.object, unchanged.
 generalize:
@@ -96,6 +97,7 @@ generalize:
   reference_margin: 0.15
   seed: 2000
   methods: [Random, Geometric, Proposed, Proposed-GT]
+  overcut_tolerance_mm: 0.1   # a cut this shallow into the target is within a 3D printer's layer and sanding; deeper ruins the part
 
 # --- Real grinding cells (RECORDING.md): recordings in, the next cut out ---------------------
 # `grind ingest`, `grind train`, `grind plan` and `grind record` (the virtual robot cell).
@@ -173,3 +175,4 @@ robot:
   seed: 3000                  # seeds of the evaluation runs
   reference_margin: 0.15      # reference line 15 % above Proposed's mean final error
   methods: [Random, Geometric, Proposed, Proposed-2in]
+  overcut_tolerance_mm: 0.1   # a cut this shallow into the target is within a 3D printer's layer and sanding; deeper ruins the part

@@ -1,7 +1,9 @@
 """The ``grind`` command line: one subcommand per pipeline stage (``grind <stage> --help``).
 
-Stage modules are imported only when their command runs: they pull in torch, numba,
-scikit-learn, MLflow and Open3D, which would otherwise cost every ``grind`` call seconds.
+A stage module is imported only when its command is named, to run it or to print its help.
+The stage modules import torch, numba, scikit-learn, MLflow, Open3D, pandas and the like inside
+the functions that use them, so ``grind <stage> --help`` answers in a fraction of a second
+(``tests/test_cli_help.py`` checks that none imports torch, MLflow, scikit-learn, Open3D or numba).
 """
 
 from __future__ import annotations

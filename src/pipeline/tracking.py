@@ -6,7 +6,8 @@ to the same place; ``MLFLOW_TRACKING_URI`` overrides it. Artifacts go to ``mlart
 beside it. One experiment per stage, tagged as model training (MLflow 3's UI then opens it on
 its runs, not on GenAI traces); every run carries the stage's whole config as params and tags
 with the git commit and the DVC experiment name, and is open while its work runs, so its
-metrics arrive step by step and its duration is the work's.
+duration is the work's; where the work reports each step (``evaluate``, ``generalize``,
+``mbrl``), a step's metrics are logged as it ends, and the UI shows a long stage's progress.
 
 MLflow, pandas and scikit-learn are imported inside the functions that use them: ``grind
 <stage> --help`` imports this module and must stay fast.

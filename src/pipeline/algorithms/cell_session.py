@@ -147,12 +147,15 @@ def record_session(
         latest = cell.scan()
         take(latest)
         done.append(result.commanded)
-        rows_error.append(true_error())
+        # The truth's shape error costs a noise-free raycast and a thinning (a tenth of a step):
+        # taken where the evaluation reads it (t = 1 and the end), NaN in between.
+        rows_error.append(true_error() if t in (1, steps) else float("nan"))
         rows.append({
             "step": t, "roll_deg": float(result.commanded[0]), "pitch_deg": float(result.commanded[1]),
             "z_cmd_mm": float(result.commanded[2]), "z_actual_mm": float(result.actual[2]),
             "deviation_mm": float(result.deviation_mm), "protective_stop": bool(result.protective_stop),
             "normal_force_n": float(result.normal_force_n), "overcut": bool(result.overcut),
+            "overcut_depth_mm": float(result.overcut_depth_mm),
             "true_features": dict(zip(TRUE_FEATURES, map(float, result.true_features), strict=True)),
             "shape_error": rows_error[-1], "predicted_shape_error": float(decision.predicted_shape_error),
             "predicted_deviation_mm": float(decision.predicted_deviation),

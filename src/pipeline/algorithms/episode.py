@@ -14,12 +14,13 @@ from pipeline.types import Cloud
 
 STEP_COLUMNS = (
     "t", "roll", "pitch", "z", "z_actual", "dz", "dz_pred", "V_geom", "w", "h", "d",
-    "normal_force_n", "tangential_force_n", "protective_stop", "overcut",
+    "normal_force_n", "tangential_force_n", "protective_stop", "overcut", "overcut_depth_mm",
     "shape_error", "predicted_shape_error", "n_invalid",
 )  # fmt: skip
 """Columns of an episode table: one row per executed step ``t = 1..T``. ``shape_error`` is
 after the step; ``V_geom, w, h, d`` are the removal features of the commanded plane on the
-state before it (the CSDM's inputs), ``dz`` the deviation the cell made."""
+state before it (the CSDM's inputs), ``dz`` the deviation the cell made, ``overcut_depth_mm``
+how far the plane actually cut went into the target (0 without an over-cut)."""
 
 
 def step_record(
@@ -42,6 +43,7 @@ def step_record(
         "tangential_force_n": result.tangential_force_n,
         "protective_stop": result.protective_stop,
         "overcut": result.overcut,
+        "overcut_depth_mm": result.overcut_depth_mm,
         "shape_error": result.shape_error,
         "predicted_shape_error": predicted_shape_error,
         "n_invalid": n_invalid,

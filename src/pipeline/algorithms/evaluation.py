@@ -20,6 +20,11 @@ from pipeline.sim.simulator import GrindingSimulator
 
 REFERENCE_METHOD = "Proposed-GT"
 BASELINE_METHOD = "Proposed"
+OVERCUT_TOLERANCE_MM = 0.1
+"""Default over-cut tolerance: a cut this shallow into the target is within a 3D printer's
+layer (about 0.1 mm) and is sanded away; a deeper one ruins the part."""
+BAND_PERCENTILES = (10.0, 90.0)
+"""The curves' band: this range of the runs at every step (``<method>_p10``, ``<method>_p90``)."""
 
 
 def run_methods(
@@ -100,22 +105,52 @@ def t1_numbers(episode: Episode) -> tuple[float, float]:
     return rate, abs(float(first["dz"]))
 
 
+def overcut_numbers(episodes: Sequence[Episode], tolerance_mm: float) -> dict[str, Any]:
+    """Over-cuts of one method's runs, from each step's ``overcut_depth_mm``.
+
+    Returns ``overcuts_mean`` (over-cutting steps per run, every depth), ``overcuts_ruining_mean``
+    (steps per run deeper than ``tolerance_mm``), ``overcut_depth_max_mm`` (over all runs and
+    steps, 0 without an over-cut) and ``overcut_depth_median_mm`` (over the over-cutting steps,
+    None without one).
+    """
+    depths = [e.steps["overcut_depth_mm"].to_numpy(dtype=np.float64) for e in episodes]
+    cut = np.concatenate([d[d > 0.0] for d in depths]) if depths else np.zeros(0)
+    every = np.array([(d > 0.0).sum() for d in depths], dtype=np.float64)
+    ruining = np.array([(d > tolerance_mm).sum() for d in depths], dtype=np.float64)
+    return {
+        "overcuts_mean": _mean(every),
+        "overcuts_ruining_mean": _mean(ruining),
+        "overcut_depth_max_mm": float(cut.max()) if cut.size else 0.0,
+        "overcut_depth_median_mm": float(np.median(cut)) if cut.size else None,
+    }
+
+
 def summarize(
     runs: Mapping[str, Sequence[Episode]],
     margin: float,
     data_steps: Mapping[str, int],
     reference_line: float | None = None,
+    *,
+    overcut_tolerance_mm: float = OVERCUT_TOLERANCE_MM,
 ) -> tuple[dict[str, Any], pd.DataFrame, pd.DataFrame]:
-    """Metrics per method, mean/std curves, and the table of every step of every run.
+    """Metrics per method, curves, and the table of every step of every run.
 
     Returns ``(metrics, curves, steps)``. ``metrics[method]`` holds
     ``final_shape_error_mean/std``, ``steps_to_reference_mean/std`` (T + 1 counts a run that
     never reached the line), ``reached_reference``, ``p_value_vs_proposed`` (final shape
     error, paired t-test), ``p_value_wilcoxon_vs_proposed`` (the same pairs, signed-rank),
     ``p_value_steps_vs_proposed``, ``t1_prediction_error_rate_pct_mean/std``,
-    ``t1_deviation_mm_mean/std`` with their paired p-values, and ``data_steps``.
+    ``t1_deviation_mm_mean/std`` with their paired p-values, ``data_steps``, and the
+    over-cuts of :func:`overcut_numbers` (those deeper than ``overcut_tolerance_mm`` ruin the
+    part); ``metrics["overcut_tolerance_mm"]`` records the tolerance.
     ``reference_line`` defaults to ``(1 + margin)`` times Proposed-GT's mean final error.
+
+    ``curves`` has columns ``step``, ``<method>`` (mean over runs), ``<method>_std``, then
+    ``<method>_p10`` and ``<method>_p90`` (:data:`BAND_PERCENTILES` of the runs), and
+    ``reference_line`` last.
     """
+    if not (np.isfinite(overcut_tolerance_mm) and overcut_tolerance_mm >= 0.0):
+        raise ValueError(f"overcut_tolerance_mm must be a number >= 0, got {overcut_tolerance_mm}")
     errors = {m: np.stack([e.errors for e in eps]) for m, eps in runs.items()}
     if reference_line is None:
         if REFERENCE_METHOD not in errors:
@@ -157,15 +192,22 @@ def summarize(
             else _paired_p(v["t1_dev"], against["t1_dev"]),
             "data_steps": int(data_steps.get(m, 0)),
             "runs": int(errors[m].shape[0]),
+            **overcut_numbers(runs[m], overcut_tolerance_mm),
         }
     metrics["reference_line"] = reference_line
+    metrics["overcut_tolerance_mm"] = float(overcut_tolerance_mm)
     n_steps = next(iter(errors.values())).shape[1]
     curves = pd.DataFrame({"step": np.arange(n_steps)})
     for m, e in errors.items():
         curves[m] = e.mean(axis=0)
     for m, e in errors.items():
         curves[f"{m}_std"] = e.std(axis=0, ddof=1) if e.shape[0] > 1 else 0.0
-    curves["reference_line"] = reference_line
+    low, high = BAND_PERCENTILES
+    for m, e in errors.items():
+        curves[f"{m}_p{low:g}"] = np.percentile(e, low, axis=0)
+    for m, e in errors.items():
+        curves[f"{m}_p{high:g}"] = np.percentile(e, high, axis=0)
+    curves["reference_line"] = reference_line  # last: dvc plots' default y
     tables = []
     for m, eps in runs.items():
         for r, episode in enumerate(eps):

@@ -125,16 +125,22 @@ def _missing(inputs: ReportInputs, section: str) -> list[Item]:
 
 
 def _learning(inputs: ReportInputs) -> list[Item]:
+    low, high = figures.BAND_PERCENTILES
     items: list[Item] = [
         TextItem(
-            f"MBRL on object {inputs.training_object}: shape error after each episode's T steps, "
-            f"mean and std over the {inputs.learning['seed'].nunique()} initial data sets, one line per α. "
-            f"Paper: {paper.LEARNING_SOURCE}."
+            f"MBRL on object {inputs.training_object}: shape error after each episode's T steps, the mean "
+            f"over the {inputs.learning['seed'].nunique()} initial data sets (seeds) and, shaded, their "
+            f"{low:g}–{high:g} % range, one line per α. Paper: {paper.LEARNING_SOURCE}."
         )
     ]
     fig = figures.learning_curves_figure(inputs.learning, inputs.steps)
     items.append(
-        FigureItem("learning_curves", "Learning curves per α (mean ± std over seeds)", figures.to_png(fig))
+        FigureItem(
+            "learning_curves",
+            f"Learning curves per α: the mean over seeds; shaded: the {low:g}–{high:g} % range over the "
+            "seeds (never below 0)",
+            figures.to_png(fig),
+        )
     )
     items.append(
         TableItem("learning", "First and final episode per α", tables.learning_table(inputs.learning))
@@ -145,10 +151,12 @@ def _learning(inputs: ReportInputs) -> list[Item]:
 def _task(inputs: ReportInputs) -> list[Item]:
     items: list[Item] = [
         TextItem(
-            "Shape error against step for every method, mean line and std band over the runs; the dashed "
-            "line is the reference line (15 % above Proposed-GT's mean final error). "
-            f"Paper: {paper.SIM_TASK_SOURCE}."
-        )
+            "Shape error against step for every method: the mean over the runs and, shaded, the "
+            f"{figures.BAND_PERCENTILES[0]:g}–{figures.BAND_PERCENTILES[1]:g} % range of the runs at each "
+            "step (a band of shape errors, never below 0); the dashed line is the reference line (15 % "
+            f"above Proposed-GT's mean final error). Paper: {paper.SIM_TASK_SOURCE}."
+        ),
+        TextItem(tables.overcut_sentence(inputs.metrics, inputs.params)),
     ]
     for obj in inputs.objects:
         curves = inputs.curves.get(obj)
@@ -160,22 +168,29 @@ def _task(inputs: ReportInputs) -> list[Item]:
             if readout is not None
             else ""
         )
-        fig = figures.task_performance_figure(curves, obj)
+        runs = inputs.runs.get(obj)
+        fig = figures.task_performance_figure(curves, obj, runs=runs)
+        shaded = figures.band_caption(figures.curve_bands(curves, runs=runs))
         role = (
             "training object"
             if obj == inputs.training_object
             else "CSDM learned on " + inputs.training_object
         )
         items.append(
-            FigureItem(f"task_{safe_name(obj)}", f"Object {obj} ({role}).{note}", figures.to_png(fig))
+            FigureItem(
+                f"task_{safe_name(obj)}",
+                f"Object {obj} ({role}): the mean over the runs; {shaded}.{note}",
+                figures.to_png(fig),
+            )
         )
     if inputs.metrics:
         items.append(TableItem("lines", "Start and reference line", tables.lines_table(inputs.metrics)))
         items.append(
             TableItem(
                 "final-shape-error",
-                "Final shape error (t = T), paired t-test against Proposed (* p < 0.05)",
-                tables.final_error_table(inputs.metrics, inputs.runs),
+                "Final shape error (t = T), paired t-test against Proposed (* p < 0.05); over-cuts per "
+                "run, all and those deeper than the tolerance (ruining the part), and their depth",
+                tables.final_error_table(inputs.metrics, inputs.runs, inputs.params),
             )
         )
     return items + _missing(inputs, "task-performance")

@@ -26,6 +26,11 @@ METRIC_KEYS = (
 """Keys of every method's entry in ``reports/metrics/<obj>.json`` (values may be null)."""
 
 RUN_COLUMNS = ("method", "run", "t", "shape_error", "protective_stop", "overcut")
+"""Columns every runs table has; newer ones also carry ``overcut_depth_mm`` (mm into the target)."""
+CURVE_STAT_SUFFIXES = ("_std", "_p10", "_p90")
+"""Suffixes of a curves file's statistics columns: ``<method>_std`` (always), ``<method>_p10`` and
+``<method>_p90`` (the 10th and 90th percentile over the runs, in files written since they were
+added); every other column besides ``step`` and ``reference_line`` is a method's mean."""
 FIRST_ACTION_COLUMNS = ("method", "roll", "pitch", "z")
 
 
@@ -71,10 +76,20 @@ def _read_csv(path: Path, needed: tuple[str, ...]) -> pd.DataFrame:
     return frame
 
 
+def curve_methods(curves: pd.DataFrame) -> list[str]:
+    """The method (mean) columns of a curves table, in its order (:data:`CURVE_STAT_SUFFIXES`)."""
+    return [
+        str(c)
+        for c in curves.columns
+        if c not in ("step", "reference_line") and not str(c).endswith(CURVE_STAT_SUFFIXES)
+    ]
+
+
 def read_curves(path: Path) -> pd.DataFrame:
-    """``reports/curves/<obj>.csv``: ``step``, ``<method>``, ``<method>_std``, ``reference_line``."""
+    """``reports/curves/<obj>.csv``: ``step``, ``<method>``, ``<method>_std``, optionally
+    ``<method>_p10`` and ``<method>_p90``, and ``reference_line``."""
     frame = _read_csv(path, ("step", "reference_line"))
-    means = [c for c in frame.columns if c not in ("step", "reference_line") and not c.endswith("_std")]
+    means = curve_methods(frame)
     if not means or frame.empty:
         raise InputError("no method columns or no rows", path)
     try:

@@ -151,14 +151,16 @@ def _intro(inputs: RobotInputs) -> list[Item]:
 def _figures(inputs: RobotInputs) -> list[Item]:
     s = inputs.settings
     items: list[Item] = []
+    low, high = figures.BAND_PERCENTILES
     if not inputs.learning.empty:
         fig = robot_figures.robot_learning_figure(inputs.learning, s.steps, s.object)
         items.append(
             FigureItem(
                 "robot_learning_curves",
                 f"Robot MBRL on object {s.object}: shape error after T steps per episode (episode 0: the "
-                "random initial data alone), mean and std over seeds, one line per CSDM input set; dotted: "
-                f"the cell's true shape error; bands clipped at 0. Paper: {paper.REAL_LEARNING_SOURCE}.",
+                "random initial data alone), the mean over seeds, one line per CSDM input set; shaded: the "
+                f"{low:g}–{high:g} % range over the seeds (never below 0); dotted: the cell's true shape "
+                f"error (mean). Paper: {paper.REAL_LEARNING_SOURCE}.",
                 figures.to_png(fig),
             )
         )
@@ -179,13 +181,14 @@ def _figures(inputs: RobotInputs) -> list[Item]:
             if readout
             else ""
         )
-        fig = robot_figures.robot_task_figure(curves, obj)
+        runs = inputs.runs.get(obj)
+        fig = robot_figures.robot_task_figure(curves, obj, runs)
+        shaded = figures.band_caption(figures.curve_bands(curves, runs=runs))
         items.append(
             FigureItem(
                 f"robot_task_{safe_name(obj)}",
-                f"Virtual robot cell, object {obj}: shape error against step, mean and std band over the "
-                "runs (band clipped at 0: a shape error is never negative); dashed: the reference line."
-                + note,
+                f"Virtual robot cell, object {obj}: shape error against step, the mean over the runs; "
+                f"{shaded}; dashed: the reference line." + note,
                 figures.to_png(fig),
             )
         )

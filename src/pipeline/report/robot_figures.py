@@ -1,8 +1,9 @@
 """The robot experiment's figures: task performance on the virtual cell and robot MBRL's learning curves.
 
 Built as :mod:`pipeline.report.figures` builds the simulation's (a bare :class:`Figure`, the
-methods' colours of :func:`~pipeline.report.figures.method_color`); every band of a shape
-error is clipped at 0, since a shape error is never negative.
+methods' colours of :func:`~pipeline.report.figures.method_color`), with the same bands: the
+10-90 % range over the runs or seeds, which never goes below 0 as a shape error never does
+(mean ± std clipped at 0 where only the mean and std are known).
 """
 
 from __future__ import annotations
@@ -11,10 +12,16 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from pipeline.report.figures import ERROR_LABEL, band, method_color, task_performance_figure
-
-FLOOR = 0.0
-"""Lower edge of every shape-error band: a Chamfer distance is never negative."""
+from pipeline.report.figures import (
+    BAND_PERCENTILES,
+    ERROR_LABEL,
+    band,
+    band_title,
+    curve_bands,
+    group_band,
+    method_color,
+    task_performance_figure,
+)
 
 INPUT_METHOD = {"6in": "Proposed", "2in": "Proposed-2in"}
 """The method whose colour each CSDM input set's learning curve takes."""
@@ -25,24 +32,26 @@ def input_color(name: str) -> str:
     return method_color(INPUT_METHOD.get(name, f"inputs {name}"))
 
 
-def robot_task_figure(curves: pd.DataFrame, obj: str) -> Figure:
-    """Shape error against step on the virtual robot cell, one mean line and band (clipped at 0)
-    per method, and the reference line.
+def robot_task_figure(curves: pd.DataFrame, obj: str, runs: pd.DataFrame | None = None) -> Figure:
+    """Shape error against step on the virtual robot cell, one mean line and band
+    (:func:`~pipeline.report.figures.curve_band`) per method, and the reference line.
 
     Parameters
     ----------
-    curves : columns ``step, <method>, <method>_std, reference_line`` (``reports/curves/robot-<obj>.csv``).
+    curves : columns ``step, <method>, <method>_std, [<method>_p10, <method>_p90,] reference_line``
+        (``reports/curves/robot-<obj>.csv``).
     obj : the object's name.
+    runs : every step of every run (``reports/runs/robot-<obj>.parquet``), for the bands of a
+        curves table without percentile columns.
     """
-    return task_performance_figure(
-        curves, obj, floor=FLOOR, title=f"Virtual robot cell, object {obj} (mean ± std over runs)"
-    )
+    title = f"Virtual robot cell, object {obj} ({band_title(curve_bands(curves, runs=runs))})"
+    return task_performance_figure(curves, obj, runs=runs, title=title)
 
 
 def robot_learning_figure(learning: pd.DataFrame, steps: int | None = None, obj: str = "A") -> Figure:
-    """Robot MBRL: shape error after T steps against episode, mean and band (clipped at 0) over
-    seeds, one colour per CSDM input set, the cell's true shape error dotted; and the protective
-    stops per episode.
+    """Robot MBRL: shape error after T steps against episode, the mean and the 10-90 % range
+    over seeds, one colour per CSDM input set, the cell's true shape error (mean) dotted; and the
+    protective stops per episode.
 
     Parameters
     ----------
@@ -55,13 +64,19 @@ def robot_learning_figure(learning: pd.DataFrame, steps: int | None = None, obj:
     ax_err, ax_stop = fig.subplots(1, 2)
     for name in dict.fromkeys(learning["inputs"]):
         sub = learning[learning["inputs"] == name]
-        g = sub.groupby("episode")
+        g = sub.groupby("episode", sort=True)
         mean = g["shape_error"].mean()
-        std = g["shape_error"].std(ddof=1).reindex(mean.index)
         x = mean.index.to_numpy(dtype=np.float64)
         color = input_color(str(name))
         n = int(sub["seed"].nunique())
-        band(ax_err, x, mean.to_numpy(), std.to_numpy(), color, f"{name} ({n} seeds)", FLOOR)
+        band(
+            ax_err,
+            x,
+            mean.to_numpy(),
+            group_band(sub, "episode", "shape_error"),
+            color,
+            f"{name} ({n} seeds)",
+        )
         true = g["true_shape_error"].mean()
         if true.notna().any():
             ax_err.plot(x, true.to_numpy(), color=color, ls=":", lw=1.4, label=f"{name}, true error")
@@ -71,7 +86,7 @@ def robot_learning_figure(learning: pd.DataFrame, steps: int | None = None, obj:
     ax_err.set(
         xlabel="MBRL episode",
         ylabel=f"{ERROR_LABEL}\n{after}",
-        title=f"Robot MBRL, object {obj} (mean ± std)",
+        title=f"Robot MBRL, object {obj} (mean, {BAND_PERCENTILES[0]:g}–{BAND_PERCENTILES[1]:g} % of seeds)",
     )
     ax_err.set_ylim(bottom=0.0)
     ax_stop.set(xlabel="MBRL episode", ylabel="protective stops per episode", title="Protective stops (mean)")

@@ -24,6 +24,9 @@ UNKNOWN = "not evaluable"
 DASH = "—"
 SIGNIFICANCE = 0.05
 """Paired t-tests are starred below this p-value, as the paper's tables are."""
+OVERCUT_TOLERANCE_MM = 0.1
+"""The over-cut tolerance of metrics files written before they recorded one (params.yaml's
+``evaluate.overcut_tolerance_mm`` default): a cut this shallow is within a printed layer and sanding."""
 
 Metrics = Mapping[str, Any]
 """One ``reports/metrics/<obj>.json``: method name -> dict of numbers, plus ``reference_line``."""
@@ -113,11 +116,89 @@ def _run_counts(runs: pd.DataFrame | None, method: str, column: str) -> str:
     return fmt_pm(per_run.mean(), per_run.std(ddof=1) if len(per_run) > 1 else None, 2)
 
 
-def final_error_table(metrics: Mapping[str, Metrics], runs: Mapping[str, pd.DataFrame]) -> pd.DataFrame:
-    """Final shape error per object and method, with the paper's plot readings beside it."""
+def overcut_tolerance(m: Metrics, params: Mapping[str, Any] | None = None) -> float:
+    """The tolerance a metrics file's over-cuts were counted with (``overcut_tolerance_mm``);
+    for an older file, params.yaml's ``evaluate.overcut_tolerance_mm``, else the default."""
+    given = _num(m.get("overcut_tolerance_mm"))
+    if given is not None:
+        return given
+    section = (params or {}).get("evaluate")
+    value = _num(section.get("overcut_tolerance_mm")) if isinstance(section, dict) else None
+    return OVERCUT_TOLERANCE_MM if value is None else value
+
+
+def _per_run(sub: pd.DataFrame, flags: pd.Series) -> str:
+    """``mean ± std`` over runs of how many of a method's steps are flagged."""
+    counts = flags.groupby(sub["run"]).sum()
+    return fmt_pm(counts.mean(), counts.std(ddof=1) if len(counts) > 1 else None, 2)
+
+
+def overcut_cells(m: Metrics, runs: pd.DataFrame | None, method: str, tolerance: float) -> dict[str, str]:
+    """A method's over-cuts as table cells: every over-cut per run, the median and largest depth
+    (mm into the target), and the ruining ones per run (deeper than ``tolerance``).
+
+    From the runs table (counts as mean ± std over runs) where it has ``overcut_depth_mm``; else
+    the metrics' ``overcuts_mean``, ``overcut_depth_median_mm``, ``overcut_depth_max_mm`` and
+    ``overcuts_ruining_mean`` (a runs table without depths still gives the count of all).
+    """
+    sub = (
+        pd.DataFrame()
+        if runs is None or not {"method", "run"} <= set(runs)
+        else runs[runs["method"] == method]
+    )
+    median: float | None
+    deepest: float | None
+    if not sub.empty and "overcut_depth_mm" in sub:
+        depth = sub["overcut_depth_mm"].astype("float64")
+        cut = depth[depth > 0.0]
+        every, ruining = _per_run(sub, depth > 0.0), _per_run(sub, depth > tolerance)
+        median, deepest = (float(cut.median()), float(cut.max())) if len(cut) else (None, 0.0)
+    else:
+        every = (
+            _per_run(sub, sub["overcut"].astype(bool))
+            if not sub.empty and "overcut" in sub
+            else fmt(_get(m, method, "overcuts_mean"))
+        )
+        ruining = fmt(_get(m, method, "overcuts_ruining_mean"))
+        median, deepest = _get(m, method, "overcut_depth_median_mm"), _get(m, method, "overcut_depth_max_mm")
+    return {
+        "over-cuts per run (all)": every,
+        "over-cut depth median / max [mm]": DASH
+        if deepest is None
+        else f"{fmt(median, 2)} / {fmt(deepest, 2)}",
+        "ruining over-cuts per run": ruining,
+    }
+
+
+def overcut_sentence(metrics: Mapping[str, Metrics], params: Mapping[str, Any] | None = None) -> str:
+    """What an over-cut is, the tolerance of each object's run, and which count as ruining the part."""
+    tolerances: dict[float, list[str]] = {}
+    for obj, m in metrics.items():
+        tolerances.setdefault(overcut_tolerance(m, params), []).append(obj)
+    if not tolerances:
+        tolerances[overcut_tolerance({}, params)] = []
+    if len(tolerances) == 1:
+        said = f"{fmt(next(iter(tolerances)))} mm"
+    else:
+        said = ", ".join(f"{fmt(t)} mm on {', '.join(objs)}" for t, objs in tolerances.items())
+    return (
+        "An over-cut is a step whose executed plane (commanded plus deviation) reaches into the target; "
+        "its depth is how far: max over the target points of n·t − z, in mm. The tables show every "
+        "over-cut, with the median and the largest depth. A cut at most as deep as the tolerance "
+        f"({said}; params evaluate.overcut_tolerance_mm and generalize.overcut_tolerance_mm) lies within "
+        "one layer of a 3D-printed part and is sanded away; only deeper cuts count as ruining the part."
+    )
+
+
+def final_error_table(
+    metrics: Mapping[str, Metrics], runs: Mapping[str, pd.DataFrame], params: Mapping[str, Any] | None = None
+) -> pd.DataFrame:
+    """Final shape error per object and method, with the paper's plot readings beside it, and
+    the over-cuts (:func:`overcut_cells`, with the tolerance of :func:`overcut_tolerance`)."""
     rows = []
     for obj, m in metrics.items():
         readout = paper.SIM_TASK.get(obj)
+        tolerance = overcut_tolerance(m, params)
         for method in methods_of(m):
             reading = None if readout is None else readout.final.get(method)
             note = None if readout is None else readout.notes.get(method)
@@ -132,7 +213,7 @@ def final_error_table(metrics: Mapping[str, Metrics], runs: Mapping[str, pd.Data
                     "p vs Proposed (paired)": fmt_p(_get(m, method, "p_value_vs_proposed")),
                     "Wilcoxon p": fmt_p(_get(m, method, "p_value_wilcoxon_vs_proposed")),
                     "protective stops per run": _run_counts(runs.get(obj), method, "protective_stop"),
-                    "over-cuts per run": _run_counts(runs.get(obj), method, "overcut"),
+                    **overcut_cells(m, runs.get(obj), method, tolerance),
                     "training steps": fmt(_get(m, method, "data_steps")),
                     "paper (sim, plot)": reading.text() if reading else (note or DASH),
                 }

@@ -296,6 +296,9 @@ class CellStep:
     protective_stop: bool
     overcut: bool
     """The actual plane has a target-mesh vertex strictly on its removed side."""
+    overcut_depth_mm: float
+    """How far the actual plane went into the target: ``max(0, max_j n.t_j - z_actual)`` over
+    the target mesh's vertices, mm (0 without an over-cut)."""
     wrench_t_s: FloatArray
     """``(M,)`` F/T stamps from the step start, s (M = 0 without contact)."""
     wrench_force_n: FloatArray
@@ -391,6 +394,7 @@ class RobotCell:
         actual[2] += dz
         self.workpiece.cut(actual)
         wrench = self.model.wrench(f_n, stop, frame, removal.contact_centroid_mm, self.rng)
+        support = float((self.target_vertices @ frame[2]).max())
         return CellStep(
             commanded=commanded,
             actual=actual,
@@ -399,7 +403,8 @@ class RobotCell:
             normal_force_n=f_n,
             tangential_force_n=self.model.force_ratio * f_n,
             protective_stop=stop,
-            overcut=bool((self.target_vertices @ frame[2]).max() > actual[2]),
+            overcut=bool(support > actual[2]),
+            overcut_depth_mm=max(0.0, support - float(actual[2])),
             wrench_t_s=wrench.t_s,
             wrench_force_n=wrench.force_n,
             wrench_torque_nm=wrench.torque_nm,

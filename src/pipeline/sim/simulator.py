@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.geometry import chamfer, overcuts, psi_s, removal_features
+from pipeline.geometry import action_to_plane, chamfer, psi_s, removal_features
 from pipeline.sim.resistance import ResistanceModel
 from pipeline.types import Cloud, FloatArray
 
@@ -30,8 +30,19 @@ class StepResult:
     protective_stop: bool
     overcut: bool
     """The plane actually cut has a target point on its removed side."""
+    overcut_depth_mm: float
+    """How far the plane actually cut went into the target: ``max(0, max_j n.t_j - z_actual)``
+    over the target points, mm (0 without an over-cut)."""
     shape_error: float
     """Chamfer discrepancy of the new surface against the target, mm^2."""
+
+
+def overcut_depth(target: Cloud, actual: FloatArray) -> float:
+    """How far the plane ``actual = [roll, pitch, z]`` reaches into ``target`` (``(Dt, 3)``), mm:
+    ``max(0, max_j n.t_j - z)``; positive exactly where :func:`pipeline.geometry.overcuts` is true."""
+    normal, offset = action_to_plane(np.asarray(actual, dtype=np.float64).reshape(1, 3))
+    support = float((normal @ np.asarray(target, dtype=np.float64).T).max())  # as overcuts computes it
+    return max(0.0, support - float(offset[0]))
 
 
 class GrindingSimulator:
@@ -85,6 +96,7 @@ class GrindingSimulator:
         actual = commanded.copy()
         actual[2] += float(dz)
         self.cloud = psi_s(self.cloud, actual)
+        depth = overcut_depth(self.target, actual)
         return StepResult(
             cloud=self.cloud.copy(),
             commanded=commanded,
@@ -94,6 +106,7 @@ class GrindingSimulator:
             normal_force_n=float(phys.normal_force_n),
             tangential_force_n=float(phys.tangential_force_n),
             protective_stop=bool(phys.protective_stop),
-            overcut=bool(overcuts(self.target, actual)),
+            overcut=depth > 0.0,
+            overcut_depth_mm=depth,
             shape_error=self.shape_error(),
         )

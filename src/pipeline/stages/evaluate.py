@@ -89,11 +89,15 @@ class EvaluateConfig:
     first_step_plannings: int = 600
     """Plannings from the initial shape whose first plane the report's distribution shows
     (Geometric against Proposed; paper: 600). 0 skips it."""
+    overcut_tolerance_mm: float = 0.1
+    """An executed plane that goes at most this far into the target is counted as an over-cut
+    but not as ruining the part: it lies within a 3D printer's layer and is sanded away."""
 
     def validate(self) -> None:
         from pipeline.algorithms.policies import METHODS
 
         check_range("evaluate.first_step_plannings", self.first_step_plannings, 0, 100_000)
+        check_range("evaluate.overcut_tolerance_mm", self.overcut_tolerance_mm, 0.0, 100.0)
         check_range("evaluate.steps", self.steps, 1, 10_000)
         check_range("evaluate.runs", self.runs, 2, 10_000)
         check_range("evaluate.reference_margin", self.reference_margin, 0.0, 10.0)
@@ -196,12 +200,14 @@ def evaluate_object(
     margin: float,
     label: str,
     record: EpisodeRecord = no_record,
+    overcut_tolerance_mm: float = 0.1,
 ) -> tuple[dict[str, Any], Any, Any, dict[str, list[Episode]]]:
     """Run all methods on one object and summarise; returns (metrics, curves, steps, episodes).
 
     Run ``r`` of every method meets simulator ``r``'s noise. Each run is recorded by
     ``record(method, r)`` while it runs: ``shape_error`` at t = 0..T as each step ends, then
-    ``final_shape_error`` and ``protective_stops``.
+    ``final_shape_error`` and ``protective_stops``. Over-cuts deeper than
+    ``overcut_tolerance_mm`` count as ruining the part.
     """
     from pipeline.algorithms.episode import run_episode
     from pipeline.algorithms.evaluation import summarize
@@ -238,7 +244,9 @@ def evaluate_object(
                 episodes[method].append(e)
                 done += steps
     data_steps = {"Proposed": max((c.data_steps for c in csdms), default=0)}
-    metrics, curves, table = summarize(episodes, margin, data_steps)
+    metrics, curves, table = summarize(
+        episodes, margin, data_steps, overcut_tolerance_mm=overcut_tolerance_mm
+    )
     metrics["object"] = obj.name
     metrics["initial_shape_error"] = float(episodes[methods[0]][0].errors[0])
     return metrics, curves, table, episodes
@@ -358,6 +366,7 @@ def command(
     metrics, curves, table, episodes = evaluate_object(
         obj, cfg.methods, mpc_cfg, sim_cfg, csdms, cfg.runs, cfg.steps, cfg.alpha, cfg.seed,
         cfg.reference_margin, "evaluate", mlflow_record("evaluate", obj.name, config, cfg.seed),
+        overcut_tolerance_mm=cfg.overcut_tolerance_mm,
     )  # fmt: skip
     if cfg.first_step_plannings:
         policies = build_policies(cfg.methods, obj, mpc_cfg, sim_cfg, csdms, cfg.runs, cfg.alpha)

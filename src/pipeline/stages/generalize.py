@@ -46,12 +46,16 @@ class GeneralizeConfig:
     """Seed of the runs."""
     methods: tuple[str, ...] = field(default_factory=all_methods)
     """Methods to compare."""
+    overcut_tolerance_mm: float = 0.1
+    """An executed plane that goes at most this far into the target is counted as an over-cut
+    but not as ruining the part: it lies within a 3D printer's layer and is sanded away."""
 
     def validate(self) -> None:
         from pipeline.algorithms.policies import METHODS
 
         if not self.objects:
             raise ValueError("generalize.objects must not be empty")
+        check_range("generalize.overcut_tolerance_mm", self.overcut_tolerance_mm, 0.0, 100.0)
         check_range("generalize.steps", self.steps, 1, 10_000)
         check_range("generalize.runs_per_model", self.runs_per_model, 1, 1000)
         check_range("generalize.reference_margin", self.reference_margin, 0.0, 10.0)
@@ -107,6 +111,7 @@ def command(
         metrics, curves, table, episodes = evaluate_object(
             obj, cfg.methods, mpc_cfg, sim_cfg, csdms, runs, cfg.steps, cfg.alpha, cfg.seed,
             cfg.reference_margin, "generalize", mlflow_record("generalize", obj.name, config, cfg.seed),
+            overcut_tolerance_mm=cfg.overcut_tolerance_mm,
         )  # fmt: skip
         metrics["elapsed_s"] = round(time.perf_counter() - started, 1)
         write_outputs(

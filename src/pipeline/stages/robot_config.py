@@ -53,6 +53,9 @@ class RobotConfig:
     """Reference line this far above Proposed's mean final error (no ground truth on a cell)."""
     methods: tuple[str, ...] = ROBOT_METHODS
     """Methods to compare."""
+    overcut_tolerance_mm: float = 0.1
+    """An over-cut at most this deep into the target counts as harmless (within a 3D printer's
+    layer and sanding); a deeper one ruins the part."""
 
     def validate(self) -> None:
         from pipeline.models.csdm import INPUT_COLUMNS
@@ -64,6 +67,7 @@ class RobotConfig:
         check_range("robot.n_episodes", self.n_episodes, 1, 1000)
         check_range("robot.runs", self.runs, 2, 10_000)
         check_range("robot.reference_margin", self.reference_margin, 0.0, 10.0)
+        check_range("robot.overcut_tolerance_mm", self.overcut_tolerance_mm, 0.0, 10.0)
         if self.format not in ("ros1", "ros2-sqlite3", "ros2-mcap"):
             raise ValueError(f"robot.format must be ros1, ros2-sqlite3 or ros2-mcap, got {self.format!r}")
         for name in INPUT_SET_OF.values():

@@ -59,14 +59,20 @@ def load_robot_csdms(
 
 
 def robot_metrics(
-    episodes: dict[str, list[Any]], margin: float, data_steps: dict[str, int]
+    episodes: dict[str, list[Any]],
+    margin: float,
+    data_steps: dict[str, int],
+    overcut_tolerance_mm: float = 0.1,
 ) -> dict[str, Any]:
     """:func:`pipeline.algorithms.evaluation.summarize` with the reference line above Proposed,
     plus the stops and the cell's truth per method."""
     from pipeline.algorithms.evaluation import summarize
 
     proposed = np.array([e.errors[-1] for e in episodes["Proposed"]])
-    metrics, curves, table = summarize(episodes, margin, data_steps, (1.0 + margin) * float(proposed.mean()))
+    reference = (1.0 + margin) * float(proposed.mean())
+    metrics, curves, table = summarize(
+        episodes, margin, data_steps, reference, overcut_tolerance_mm=overcut_tolerance_mm
+    )
     for m, eps in episodes.items():
         metrics[m]["protective_stops_mean"] = float(np.mean([e.steps["protective_stop"].sum() for e in eps]))
         metrics[m]["true_final_shape_error_mean"] = float(
@@ -150,7 +156,7 @@ def command(
                     tracking.log_curve("shape_error", episode.errors)
                 done += steps
                 episodes[m].append(episode)
-    out = robot_metrics(episodes, cfg.reference_margin, data_steps)
+    out = robot_metrics(episodes, cfg.reference_margin, data_steps, cfg.overcut_tolerance_mm)
     metrics = out["metrics"]
     metrics.update(object=object_name, initial_shape_error=float(episodes[cfg.methods[0]][0].errors[0]),
                    elapsed_s=round(time.perf_counter() - started, 1))  # fmt: skip
