@@ -303,15 +303,48 @@ stages:
       - reports/figures:
           cache: false
 
-# How `dvc plots show` draws the curves: shape error against step, one line per method.
+# How `dvc plots show` draws the curves: shape error against step, one line per method and
+# object; the learning curves against episode, one line per seed and alpha (or input set).
 plots:
-  - reports/curves:
+  - task-A:
+      title: Object A, simulation (mean over runs)
       x: step
-      y: [Random, Geometric, Proposed, Proposed-GT, reference_line]
-      title: Shape error against step (mean over runs)
+      y:
+        reports/curves/A.csv: [Random, Geometric, Proposed, Proposed-GT, reference_line]
       x_label: step
       y_label: shape error (Chamfer, mm^2)
-  - reports/mbrl:
+  - task-B:
+      title: Object B, simulation, CSDM from A (mean over runs)
+      x: step
+      y:
+        reports/curves/B.csv: [Random, Geometric, Proposed, Proposed-GT, reference_line]
+      x_label: step
+      y_label: shape error (Chamfer, mm^2)
+  - task-C:
+      title: Object C, simulation, CSDM from A (mean over runs)
+      x: step
+      y:
+        reports/curves/C.csv: [Random, Geometric, Proposed, Proposed-GT, reference_line]
+      x_label: step
+      y_label: shape error (Chamfer, mm^2)
+  - robot-A:
+      title: Object A, virtual robot cell (mean over runs)
+      x: step
+      y:
+        reports/curves/robot-A.csv: [Random, Geometric, Proposed, Proposed-2in, reference_line]
+      x_label: step
+      y_label: shape error on the scans (Chamfer, mm^2)
+  - learning:
+      title: MBRL learning curves (simulation, one line per seed and alpha)
       x: episode
-      y: shape_error
-      title: MBRL learning curves
+      y:
+        reports/mbrl: shape_error
+      x_label: episode
+      y_label: shape error after T steps (mm^2)
+  - robot-learning:
+      title: Robot MBRL learning curves (one line per input set and seed)
+      x: episode
+      y:
+        reports/robot/mbrl: shape_error
+      x_label: episode
+      y_label: shape error after T steps, on the scans (mm^2)

@@ -21,3 +21,8 @@ COST_RTOL = 1e-6
 """The fast MPC cost must agree with the brute-force reference to this relative
 difference (issue 3, section 6). Both are float64; the only differences are summation
 order, about 1e-13 relative."""
+
+OVERCUT_TOLERANCE_MM = 0.1
+"""Default over-cut tolerance (params ``evaluate``, ``generalize``, ``robot``
+``overcut_tolerance_mm``): a cut this shallow into the target is within a 3D printer's layer
+(about 0.1 mm) and is sanded away; a deeper one ruins the part."""

@@ -16,13 +16,11 @@ from scipy import stats
 
 from pipeline.algorithms.episode import Episode, run_episode
 from pipeline.algorithms.policies import Policy
+from pipeline.constants import OVERCUT_TOLERANCE_MM
 from pipeline.sim.simulator import GrindingSimulator
 
 REFERENCE_METHOD = "Proposed-GT"
 BASELINE_METHOD = "Proposed"
-OVERCUT_TOLERANCE_MM = 0.1
-"""Default over-cut tolerance: a cut this shallow into the target is within a 3D printer's
-layer (about 0.1 mm) and is sanded away; a deeper one ruins the part."""
 BAND_PERCENTILES = (10.0, 90.0)
 """The curves' band: this range of the runs at every step (``<method>_p10``, ``<method>_p90``)."""
 

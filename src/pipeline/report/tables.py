@@ -15,6 +15,7 @@ from typing import Any
 
 import pandas as pd
 
+from pipeline.constants import OVERCUT_TOLERANCE_MM
 from pipeline.report import paper
 from pipeline.report.figures import order_methods
 
@@ -24,9 +25,6 @@ UNKNOWN = "not evaluable"
 DASH = "—"
 SIGNIFICANCE = 0.05
 """Paired t-tests are starred below this p-value, as the paper's tables are."""
-OVERCUT_TOLERANCE_MM = 0.1
-"""The over-cut tolerance of metrics files written before they recorded one (params.yaml's
-``evaluate.overcut_tolerance_mm`` default): a cut this shallow is within a printed layer and sanding."""
 
 Metrics = Mapping[str, Any]
 """One ``reports/metrics/<obj>.json``: method name -> dict of numbers, plus ``reference_line``."""

@@ -22,6 +22,7 @@ import typer
 
 from pipeline import tracking
 from pipeline.config import as_dict, check_range, load_section
+from pipeline.constants import OVERCUT_TOLERANCE_MM
 from pipeline.errors import InputError
 from pipeline.io.atomic import atomic_path, write_json_atomic
 from pipeline.io.clouds import write_cloud
@@ -89,7 +90,7 @@ class EvaluateConfig:
     first_step_plannings: int = 600
     """Plannings from the initial shape whose first plane the report's distribution shows
     (Geometric against Proposed; paper: 600). 0 skips it."""
-    overcut_tolerance_mm: float = 0.1
+    overcut_tolerance_mm: float = OVERCUT_TOLERANCE_MM
     """An executed plane that goes at most this far into the target is counted as an over-cut
     but not as ruining the part: it lies within a 3D printer's layer and is sanded away."""
 
@@ -200,7 +201,7 @@ def evaluate_object(
     margin: float,
     label: str,
     record: EpisodeRecord = no_record,
-    overcut_tolerance_mm: float = 0.1,
+    overcut_tolerance_mm: float = OVERCUT_TOLERANCE_MM,
 ) -> tuple[dict[str, Any], Any, Any, dict[str, list[Episode]]]:
     """Run all methods on one object and summarise; returns (metrics, curves, steps, episodes).
 

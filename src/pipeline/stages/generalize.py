@@ -15,6 +15,7 @@ from pathlib import Path
 import typer
 
 from pipeline.config import as_dict, check_range, load_section
+from pipeline.constants import OVERCUT_TOLERANCE_MM
 from pipeline.stages.common import TIMING_HELP, fail_cleanly, records_time
 from pipeline.stages.evaluate import (
     all_methods,
@@ -46,7 +47,7 @@ class GeneralizeConfig:
     """Seed of the runs."""
     methods: tuple[str, ...] = field(default_factory=all_methods)
     """Methods to compare."""
-    overcut_tolerance_mm: float = 0.1
+    overcut_tolerance_mm: float = OVERCUT_TOLERANCE_MM
     """An executed plane that goes at most this far into the target is counted as an over-cut
     but not as ruining the part: it lies within a 3D printer's layer and is sanded away."""
 

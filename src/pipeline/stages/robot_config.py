@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from pipeline.config import check_range, load_section
+from pipeline.constants import OVERCUT_TOLERANCE_MM
 
 if TYPE_CHECKING:
     from pipeline.algorithms.cell_lab import CellLab
@@ -53,7 +54,7 @@ class RobotConfig:
     """Reference line this far above Proposed's mean final error (no ground truth on a cell)."""
     methods: tuple[str, ...] = ROBOT_METHODS
     """Methods to compare."""
-    overcut_tolerance_mm: float = 0.1
+    overcut_tolerance_mm: float = OVERCUT_TOLERANCE_MM
     """An over-cut at most this deep into the target counts as harmless (within a 3D printer's
     layer and sanding); a deeper one ruins the part."""
 

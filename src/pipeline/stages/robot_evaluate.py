@@ -24,6 +24,7 @@ import numpy as np
 import typer
 
 from pipeline.config import as_dict, load_section
+from pipeline.constants import OVERCUT_TOLERANCE_MM
 from pipeline.errors import InputError
 from pipeline.io.atomic import atomic_path, write_json_atomic
 from pipeline.io.clouds import write_cloud
@@ -62,7 +63,7 @@ def robot_metrics(
     episodes: dict[str, list[Any]],
     margin: float,
     data_steps: dict[str, int],
-    overcut_tolerance_mm: float = 0.1,
+    overcut_tolerance_mm: float = OVERCUT_TOLERANCE_MM,
 ) -> dict[str, Any]:
     """:func:`pipeline.algorithms.evaluation.summarize` with the reference line above Proposed,
     plus the stops and the cell's truth per method."""
