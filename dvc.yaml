@@ -334,17 +334,15 @@ plots:
         reports/curves/robot-A.csv: [Random, Geometric, Proposed, Proposed-2in, reference_line]
       x_label: step
       y_label: shape error on the scans (Chamfer, mm^2)
-  - learning:
+  - reports/mbrl:
       title: MBRL learning curves (simulation, one line per seed and alpha)
       x: episode
-      y:
-        reports/mbrl: shape_error
+      y: shape_error
       x_label: episode
       y_label: shape error after T steps (mm^2)
-  - robot-learning:
+  - reports/robot/mbrl:
       title: Robot MBRL learning curves (one line per input set and seed)
       x: episode
-      y:
-        reports/robot/mbrl: shape_error
+      y: shape_error
       x_label: episode
       y_label: shape error after T steps, on the scans (mm^2)

@@ -96,6 +96,21 @@ def test_metrics_show_reads_the_headline_and_fits_a_terminal(project: tuple[Path
     assert max(len(line) for line in table.splitlines()) <= 200, table
 
 
+def test_plots_show_draws_one_line_per_method(project: tuple[Path, dict[str, str]]) -> None:
+    work, env = project
+    proc = subprocess.run(
+        ["dvc", "plots", "show", "--json", "--split"], cwd=work, env=env, capture_output=True, text=True
+    )
+    assert proc.returncode == 0 and "failed" not in proc.stderr, proc.stderr
+    plots = json.loads(proc.stdout)["data"]
+    assert {"task-A", "task-B", "robot-A"} <= set(plots)
+    assert any(key.startswith("reports/mbrl/") for key in plots)
+    assert any(key.startswith("reports/robot/mbrl/") for key in plots)
+    spec = json.dumps(plots["task-A"])
+    for method in ("Random", "Geometric", "Proposed", "Proposed-GT", "reference_line"):
+        assert method in spec
+
+
 def test_temp_experiment_logs_to_the_workspace_store(project: tuple[Path, dict[str, str]]) -> None:
     import mlflow
 
