@@ -27,6 +27,7 @@ from pipeline.algorithms.episode import STEP_COLUMNS
 from pipeline.cli import app
 from pipeline.io.clouds import write_cloud
 from pipeline.report import figures, tables
+from pipeline.report import loading as report_loading
 from pipeline.report.build import SECTIONS
 from pipeline.stages import report as report_stage
 
@@ -112,7 +113,7 @@ def _stub_render(cloud: Any, target: Any, base_top_mm: Any, title: str, out_path
 @pytest.fixture()
 def run_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     """A tiny run's outputs in ``tmp_path``, and the stub renderer patched in."""
-    monkeypatch.setattr(report_stage, "render_views", _stub_render)
+    monkeypatch.setattr(report_loading, "render_views", _stub_render)
     rng = np.random.default_rng(0)
     params = {
         "evaluate": {"object": "A", "alpha": 3.0, "steps": T, "runs": RUNS, "methods": list(METHODS)},
@@ -560,7 +561,7 @@ def test_report_with_the_real_renderer(run_dir: Path, monkeypatch: pytest.Monkey
     """pipeline.viz.render.render_views as the stage calls it (matplotlib backend, one shape)."""
     from pipeline.viz import render
 
-    monkeypatch.setattr(report_stage, "render_views", render.render_views)
+    monkeypatch.setattr(report_loading, "render_views", render.render_views)
     monkeypatch.setenv(render.BACKEND_ENV, "matplotlib")
     for obj in OBJECTS:
         for m in METHODS:

@@ -21,6 +21,7 @@ from typer.testing import CliRunner
 from pipeline.cli import app
 from pipeline.io.clouds import write_cloud
 from pipeline.report import figures, robot, robot_figures, robot_tables, tables
+from pipeline.report import loading as report_loading
 from pipeline.report.build import SECTIONS, Report, TableItem, TextItem, build_report
 from pipeline.stages import report as report_stage
 
@@ -181,7 +182,7 @@ def _stub_render(cloud: Any, target: Any, base_top_mm: Any, title: str, out_path
 
 @pytest.fixture()
 def root(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    monkeypatch.setattr(report_stage, "render_views", _stub_render)
+    monkeypatch.setattr(report_loading, "render_views", _stub_render)
     RENDER_CALLS.clear()
     _write_sim(tmp_path)
     return tmp_path
