@@ -26,7 +26,7 @@ from typer.testing import CliRunner
 from pipeline.algorithms.episode import STEP_COLUMNS
 from pipeline.cli import app
 from pipeline.io.clouds import write_cloud
-from pipeline.report import figures, tables
+from pipeline.report import claims, figures, tables
 from pipeline.report import loading as report_loading
 from pipeline.report.build import SECTIONS
 from pipeline.stages import report as report_stage
@@ -336,7 +336,7 @@ def test_paper_comparison_says_which_orderings_hold() -> None:
     bad["Proposed"]["final_shape_error_mean"] = 1.4  # worse than Geometric and Random
     bad["Proposed"]["steps_to_reference_mean"] = 7.0
     del bad["Random"]
-    frame = tables.paper_comparison({"A": good, "B": bad}, "A")
+    frame = claims.paper_comparison({"A": good, "B": bad}, "A")
     verdict = {(r.section, r.claim): r.verdict for r in frame.itertuples()}
     assert verdict[("task performance A", "final error: Proposed < Geometric")] == tables.HOLDS
     assert (

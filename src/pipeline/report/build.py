@@ -15,7 +15,7 @@ from typing import Any
 
 import pandas as pd
 
-from pipeline.report import figures, paper, robot, robot_tables, tables
+from pipeline.report import claims, figures, paper, robot, robot_tables, tables
 from pipeline.report.page import (
     FigureItem,
     Item,
@@ -320,7 +320,7 @@ def _robot_summary(inputs: ReportInputs) -> list[str]:
 
 def build_report(inputs: ReportInputs) -> Report:
     """The whole report: every section of :data:`SECTIONS`, in order."""
-    comparison = tables.paper_comparison(
+    comparison = claims.paper_comparison(
         inputs.metrics, inputs.training_object, inputs.learning, inputs.alpha, inputs.first_actions
     )
     env = inputs.environment
