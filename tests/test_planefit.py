@@ -8,19 +8,19 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import manifold3d as mf
 import numpy as np
 import open3d as o3d
 import pytest
 import trimesh
 
-from pipeline.geometry.planes import action_to_plane, plane_frames
+from pipeline.geometry.planes import plane_frames
 from pipeline.perception.planefit import (
     ABOVE_BAND_MM,
     fit_cut_plane,
     new_surface_mask,
     scan_statistics,
 )
+from pipeline.sim.robot_cell import Workpiece
 
 OBJECTS = Path(__file__).resolve().parents[1] / "data" / "objects"
 SENSOR = np.array([0.0, -70.0, 110.0])
@@ -29,14 +29,12 @@ NOISE_MM = 0.05
 
 
 def cut(mesh: trimesh.Trimesh, planes: np.ndarray) -> trimesh.Trimesh:
-    """``mesh`` with the removed side ``n.p > z`` of every plane ``(K, 3)`` cut away (exact CSG)."""
-    verts, faces = np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.uint32)
-    solid = mf.Manifold(mf.Mesh(vert_properties=verts, tri_verts=faces))
+    """``mesh`` with the removed side ``n.p > z`` of every plane ``(K, 3)`` cut away (the robot
+    cell's exact CSG)."""
+    piece = Workpiece(mesh)
     for plane in np.atleast_2d(planes):
-        n, z = action_to_plane(plane)
-        solid = solid.trim_by_plane(tuple(-n), -float(z))
-    out = solid.to_mesh()
-    return trimesh.Trimesh(np.asarray(out.vert_properties)[:, :3], np.asarray(out.tri_verts))
+        piece.cut(plane)
+    return piece.mesh()
 
 
 def scan(mesh: trimesh.Trimesh, rng: np.random.Generator, noise: float = NOISE_MM) -> np.ndarray:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import manifold3d as mf
 import numpy as np
 import open3d as o3d
 import pytest
@@ -23,6 +22,7 @@ from pipeline.perception.registration import (
     register_scan,
     untouched_mask,
 )
+from pipeline.sim.robot_cell import Workpiece
 
 OBJECTS = Path(__file__).resolve().parents[1] / "data" / "objects"
 SENSOR = np.array([0.0, -70.0, 110.0])
@@ -35,17 +35,12 @@ DEVIATIONS = np.array([1.0, -0.4, 0.3])
 
 
 def cut(mesh: trimesh.Trimesh, planes: np.ndarray) -> trimesh.Trimesh:
-    """``mesh`` with the removed side ``n.p > z`` of every plane ``(K, 3)`` cut away (exact CSG)."""
-    solid = mf.Manifold(
-        mf.Mesh(
-            vert_properties=np.asarray(mesh.vertices, np.float32), tri_verts=np.asarray(mesh.faces, np.uint32)
-        )
-    )
+    """``mesh`` with the removed side ``n.p > z`` of every plane ``(K, 3)`` cut away (the robot
+    cell's exact CSG)."""
+    piece = Workpiece(mesh)
     for plane in np.atleast_2d(planes):
-        n, z = action_to_plane(plane)
-        solid = solid.trim_by_plane(tuple(-n), -float(z))
-    out = solid.to_mesh()
-    return trimesh.Trimesh(np.asarray(out.vert_properties)[:, :3], np.asarray(out.tri_verts))
+        piece.cut(plane)
+    return piece.mesh()
 
 
 def raycasting_scene(mesh: trimesh.Trimesh) -> o3d.t.geometry.RaycastingScene:

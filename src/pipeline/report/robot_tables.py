@@ -20,7 +20,7 @@ from scipy import stats
 
 from pipeline.report import paper
 from pipeline.report.figures import order_methods
-from pipeline.report.tables import DASH, FAILS, HOLDS, SIGNIFICANCE, UNKNOWN, fmt, fmt_p, fmt_pm
+from pipeline.report.tables import DASH, FAILS, HOLDS, SIGNIFICANCE, UNKNOWN, fmt, fmt_p, fmt_pm, t1_cells
 
 Metrics = Mapping[str, Any]
 PAPER_ORDER = ("Proposed", "Geometric", "Random")
@@ -128,16 +128,7 @@ def t1_table(m: Metrics) -> pd.DataFrame:
         rows.append(
             {
                 "method": method,
-                "runs": fmt(_get(m, method, "runs")),
-                "prediction error rate [%]": fmt_pm(
-                    _get(m, method, "t1_prediction_error_rate_pct_mean"),
-                    _get(m, method, "t1_prediction_error_rate_pct_std"),
-                ),
-                "p (rate)": fmt_p(_get(m, method, "p_value_t1_rate_vs_proposed")),
-                "deviation |dz| [mm]": fmt_pm(
-                    _get(m, method, "t1_deviation_mm_mean"), _get(m, method, "t1_deviation_mm_std")
-                ),
-                "p (deviation)": fmt_p(_get(m, method, "p_value_t1_deviation_vs_proposed")),
+                **t1_cells(m, method),
                 "paper rate [%] (Table III)": rate.text() if rate else DASH,
                 "paper deviation [mm] (Table III)": dev.text() if dev else DASH,
             }

@@ -269,6 +269,22 @@ def steps_table(metrics: Mapping[str, Metrics]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def t1_cells(m: Metrics, method: str) -> dict[str, str]:
+    """One method's t = 1 columns: runs, prediction error rate and |dz| with their paired p."""
+    return {
+        "runs": fmt(_get(m, method, "runs")),
+        "prediction error rate [%]": fmt_pm(
+            _get(m, method, "t1_prediction_error_rate_pct_mean"),
+            _get(m, method, "t1_prediction_error_rate_pct_std"),
+        ),
+        "p (rate)": fmt_p(_get(m, method, "p_value_t1_rate_vs_proposed")),
+        "deviation |dz| [mm]": fmt_pm(
+            _get(m, method, "t1_deviation_mm_mean"), _get(m, method, "t1_deviation_mm_std")
+        ),
+        "p (deviation)": fmt_p(_get(m, method, "p_value_t1_deviation_vs_proposed")),
+    }
+
+
 def t1_table(metrics: Mapping[str, Metrics]) -> pd.DataFrame:
     """The t = 1 table: prediction error rate and deviation per object and method, paired t-tests.
 
@@ -288,16 +304,7 @@ def t1_table(metrics: Mapping[str, Metrics]) -> pd.DataFrame:
                 {
                     "object": obj,
                     "method": method if ran else f"{method} (not run)",
-                    "runs": fmt(_get(m, method, "runs")),
-                    "prediction error rate [%]": fmt_pm(
-                        _get(m, method, "t1_prediction_error_rate_pct_mean"),
-                        _get(m, method, "t1_prediction_error_rate_pct_std"),
-                    ),
-                    "p (rate)": fmt_p(_get(m, method, "p_value_t1_rate_vs_proposed")),
-                    "deviation |dz| [mm]": fmt_pm(
-                        _get(m, method, "t1_deviation_mm_mean"), _get(m, method, "t1_deviation_mm_std")
-                    ),
-                    "p (deviation)": fmt_p(_get(m, method, "p_value_t1_deviation_vs_proposed")),
+                    **t1_cells(m, method),
                     "paper rate [%]": rate.text() if rate else DASH,
                     "paper deviation [mm]": dev.text() if dev else DASH,
                 }
