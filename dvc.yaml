@@ -153,6 +153,28 @@ stages:
         - reports/curves/${item}.csv:
             cache: false
 
+  planners:
+    cmd: >-
+      grind planners --params params.yaml --clouds-dir data/clouds
+      --out reports/metrics/planners.json --timing reports/timings/planners.json
+    deps:
+      - data/clouds
+      - src/pipeline/stages/planners.py
+      - src/pipeline/planning
+      - src/pipeline/models
+      - src/pipeline/geometry
+      - src/pipeline/sim
+      - src/pipeline/algorithms
+    params:
+      - planners
+      - mpc
+      - sim
+    outs:
+      - reports/metrics/planners.json:
+          cache: false
+      - reports/timings/planners.json:
+          cache: false
+
   # The paper's robot experiment on the virtual robot cell: every session a bag, ingested.
   robot-collect:
     matrix:
@@ -279,6 +301,7 @@ stages:
       --out reports/report.html --markdown reports/report.md --figures-dir reports/figures
     deps:
       - reports/metrics
+      - reports/metrics/planners.json
       - reports/curves
       - reports/runs
       - reports/mbrl

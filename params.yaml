@@ -51,10 +51,23 @@ mpc:
   n_samples: 1000             # K: candidate sequences per planning step
   horizon: 5                  # H
   overcut_penalty: 1000.0     # cost of a step whose predicted plane cuts the target
-  stop_penalty: 1000.0        # cost per unit of predicted protective-stop probability (ours; 0: the paper)
+  stop_price: 1.0             # ours: safety price of one protective stop, in shape-error units (mm^2);
+                              # a step costs P(stop) x (shape before + price) + (1 - P) x shape after
+  depth_sampling: surface     # fixed: z from the object's z range (the paper); surface (ours): a depth
+                              # below the shape's highest point along the normal, every plane cuts
+  depth_range_mm: [0.05, 8.0] # surface only: the sampled depth range, mm (8: past the deepest cut a force limit allows)
+  finish_improvement_mm2: 0.002  # finished when no candidate lowers the predicted shape error by more
   beta: 0.0                   # variance reduction factor (simulation: 0)
   cem_iterations: 4           # CEM only: populations of n_samples / cem_iterations
   cem_elite_frac: 0.1         # CEM only: fraction kept as elites
+  icem_iterations: 4          # iCEM only: populations per plan, shrinking by icem_decay, summing to n_samples
+  icem_elite_frac: 0.1        # iCEM only: elites as a fraction of the first population
+  icem_keep_elites_frac: 0.3  # iCEM only: elites carried to the next iteration and, shifted, to the next step
+  icem_noise_beta: 2.0        # iCEM only: noise colour along the horizon, power ~ 1/f^beta (Pinneri et al. 2020: 2)
+  icem_decay: 1.25            # iCEM only: population decay gamma (Pinneri et al. 2020: 1.25)
+  mppi_iterations: 2          # MPPI only: weighted-mean updates per plan, n_samples - 1 split over them
+  mppi_temperature: 1.0       # MPPI only: lambda in units of the population's cost spread (10th percentile - min)
+  mppi_noise_std_frac: 0.25   # MPPI only: perturbation std as a fraction of the bounds' width
   backend: auto               # auto (torch on CUDA, else compiled CPU kernels), fast or torch
 
 # CSDM: GP regression of the deviation (paper, section III-A-2).
@@ -84,7 +97,7 @@ evaluate:
   runs: 6                     # per method; Proposed: last two episodes' CSDM x 3 seeds
   reference_margin: 0.15      # reference line 15 % above Proposed-GT's mean final error
   seed: 1000                  # seeds of the evaluation runs (simulator noise and planning)
-  methods: [Random, Geometric, Proposed, Proposed-GT]
+  methods: [Random, Geometric, Proposed, Proposed-paper, Proposed-GT]
   first_step_plannings: 600   # plannings from the initial shape for the first-plane distribution
   overcut_tolerance_mm: 0.1   # a cut this shallow into the target is within a 3D printer's layer and sanding; deeper ruins the part
 
@@ -96,7 +109,7 @@ generalize:
   runs_per_model: 2           # final CSDM of each seed, twice: 6 runs
   reference_margin: 0.15
   seed: 2000
-  methods: [Random, Geometric, Proposed, Proposed-GT]
+  methods: [Random, Geometric, Proposed, Proposed-paper, Proposed-GT]
   overcut_tolerance_mm: 0.1   # a cut this shallow into the target is within a 3D printer's layer and sanding; deeper ruins the part
 
 # --- Real grinding cells (RECORDING.md): recordings in, the next cut out ---------------------
@@ -176,3 +189,18 @@ robot:
   reference_margin: 0.15      # reference line 15 % above Proposed's mean final error
   methods: [Random, Geometric, Proposed, Proposed-2in]
   overcut_tolerance_mm: 0.1   # a cut this shallow into the target is within a 3D printer's layer and sanding; deeper ruins the part
+
+# --- Documented experiments (docs/experiments.md): each entry is one whole-pipeline run of ----
+# `dvc exp run --queue -n <name> -S key=value ...` (`grind experiments queue`, then
+# `dvc queue start -j 1`); `grind experiments collect` writes reports/experiments.json, whose
+# tables the report shows when it exists. No stage reads this section.
+# Stop at F_n = 10 V (1 + 0.15 V) = force_limit_n: V_geom 3.08 mm at 45 N, 2.54 at 35 N, 2.24 at 30 N.
+robustness:
+  cells:                      # the stop model and MPC penalties were chosen on the default cell: do the orderings survive?
+    stiff-0.7: {sim.stiffness_n_per_mm: 14.0}   # a robot 30 % softer: every cut deviates 1 / 0.7 = 1.43 x further
+    limit-35N: {sim.force_limit_n: 35.0}        # the stop trips at V_geom 2.54 mm instead of 3.08
+    noise-0.15: {sim.noise_std_mm: 0.15}        # three times the cell's deviation noise
+  softer:                     # MBRL's first episode on a softer robot with a lower force limit
+    softer: {sim.stiffness_n_per_mm: 12.0, sim.force_limit_n: 30.0}   # stop at V_geom 2.24 mm: 1.8 of the initial cuts' 4 mm range past it, not 0.9
+  statistics:                 # the paper's 6 runs per method against 30
+    runs30: {evaluate.runs: 30, generalize.runs_per_model: 10}   # Proposed: last 10 episodes' CSDMs x 3 seeds on A; final CSDM x 10 on B, C

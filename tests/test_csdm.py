@@ -93,11 +93,34 @@ def test_predict_face_selects_inputs_from_features_and_actions(fitted, queries):
     features = np.c_[queries[:, 0], rng.uniform(0, 30, (k, 3))]
     actions = np.c_[queries[:, 1], rng.uniform(-25, 25, k), rng.uniform(10, 20, k)]
     mean, var = fitted.predict(features, actions)
-    ref_mean, ref_var = fitted.predict_x(queries)
+    ref_mean, ref_var = fitted.predict_x(queries, noise=False)
     assert mean.shape == var.shape == (k,)
     np.testing.assert_array_equal(mean, ref_mean[:, 0])
     np.testing.assert_array_equal(var, ref_var[:, 0])
     assert isinstance(fitted, DeviationModel)
+
+
+def test_planner_variance_is_the_latent_variance(fitted, queries):
+    """The planner's variance (the DeviationModel face) is the paper's latent variance
+    sigma^2(x*) = k(x*, x*) - k*^T (K + sigma_n^2 I)^-1 k* without the noise level, computed here
+    by hand from the fitted kernel; the cut's spread (observation_variance) adds the noise."""
+    gp = fitted.gps[0]
+    scaler, reg = gp[0], gp[-1]
+    kernel = reg.kernel_
+    signal = kernel.k1  # C * RBF, the kernel of the latent function
+    x_train = reg.X_train_
+    xq = scaler.transform(queries)
+    gram = kernel(x_train)  # K + sigma_n^2 I
+    k_star = signal(xq, x_train)
+    latent = signal.diag(xq) - np.einsum("ij,ji->i", k_star, np.linalg.solve(gram, k_star.T))
+    latent *= reg._y_train_std ** 2
+    features = np.c_[queries[:, 0], np.zeros((len(queries), 3))]
+    actions = np.c_[queries[:, 1], np.zeros(len(queries)), np.zeros(len(queries))]
+    _, var = fitted.predict(features, actions)
+    np.testing.assert_allclose(var, np.maximum(latent, 0.0), rtol=1e-6, atol=1e-12)
+    noise = kernel.k2.noise_level * reg._y_train_std ** 2
+    np.testing.assert_allclose(fitted.observation_variance(features, actions), var + noise, rtol=1e-6)
+    assert noise > 0.0
 
 
 def test_model_inputs_selects_named_columns():
@@ -164,7 +187,7 @@ def test_one_gp_per_output_and_variance_averaged():
         model = CSDM(INPUTS, n_restarts=0).fit(x, y, np.random.default_rng(0))
     assert len(model.gps) == 2
     q = _samples(rng, 5)
-    mean_x, var_x = model.predict_x(q)
+    mean_x, var_x = model.predict_x(q, noise=False)
     assert mean_x.shape == var_x.shape == (5, 2)
     feats = np.c_[q[:, 0], np.zeros((5, 3))]
     acts = np.c_[q[:, 1], np.zeros((5, 2))]

@@ -190,8 +190,9 @@ def test_overcut_penalty_decides_against_a_better_looking_cut(workpiece, evaluat
 
 
 def test_plan_cost_is_the_documented_sum(workpiece, evaluator):
-    """cost = mean over the horizon of chamfer + 1000 overcut + eta variance + 1000 p_stop, for
-    a stub model with a known variance and stop probability; eta = alpha here (beta = 0)."""
+    """cost = mean over the horizon of (1 - P) chamfer + P (chamfer before + price) + 1000 overcut
+    + eta variance, for a stub model with a known variance and stop probability P; eta = alpha
+    here (beta = 0)."""
     initial, _ = workpiece
 
     class Stub:
@@ -204,7 +205,9 @@ def test_plan_cost_is_the_documented_sum(workpiece, evaluator):
     plan = make_mpc(evaluator, alpha=2.0).plan(initial, Stub(), np.random.default_rng(2))
     p = plan.predicted
     assert plan.eta == 2.0
-    expected = (p.chamfer + 1000.0 * p.overcut + 2.0 * p.variance + 1000.0 * p.stop).mean()
+    before = np.r_[p.start_error, p.chamfer[0, :-1]]
+    shape = (1.0 - p.stop) * p.chamfer + p.stop * (before + evaluator.penalties.stop_price)
+    expected = (shape + 1000.0 * p.overcut + 2.0 * p.variance).mean()
     assert plan.cost == pytest.approx(float(expected), rel=1e-12)
     contact = p.features[..., 0] > 0
     np.testing.assert_allclose(p.deviation[contact], 0.3)
@@ -313,25 +316,52 @@ class GeometricWithTrueStop(ZeroDeviation):
         return TrueDeviation(self.model).stop_probability(features, actions)
 
 
-@pytest.mark.parametrize("stop_penalty", [1000.0, 0.0], ids=["penalised", "off"])
-def test_stop_penalty_keeps_the_best_cut_below_the_force_limit(workpiece, stop_penalty):
+@pytest.mark.parametrize("stops", [True, False], ids=["priced", "paper"])
+def test_stop_price_keeps_the_best_cut_below_the_force_limit(workpiece, stops):
     """Flat planes z = 14.5..20 over the 20 mm box with its target at 15: the deepest safe one
-    (z = 15, V_geom 4.2 mm) trips the stop. With the penalty the cheapest plane is the deepest
-    one under the force limit; with it off, the deepest plane, which stops."""
+    (z = 15, V_geom 4.2 mm) trips the stop. Priced, a stopped plane costs the shape before it plus
+    the price, so the cheapest plane is the deepest one under the force limit; with the paper's
+    cost, the deepest plane, which stops."""
     initial, target = workpiece
     z = np.linspace(14.5, 20.0, 45)
     planes = np.c_[np.zeros((len(z), 2)), z]
     dev = GeometricWithTrueStop()
-    stops = dev.model.physics(removal_features(initial, planes), planes).protective_stop
-    ev = RolloutEvaluator(target, backend="fast", stop_penalty=stop_penalty)
-    rollout = ev.evaluate(initial, planes[:, None, :], dev, 0.0)
+    stopped = dev.model.physics(removal_features(initial, planes), planes).protective_stop
+    ev = RolloutEvaluator(target, backend="fast", stop_price=1.0)
+    rollout = ev.evaluate(initial, planes[:, None, :], dev, 0.0, stops=stops)
     safe = ~rollout.overcut[:, 0]
     best = int(np.argmin(rollout.costs))
-    np.testing.assert_array_equal(rollout.stop[:, 0], stops.astype(float))
-    if stop_penalty:
-        assert not stops[best] and z[best] == z[safe & ~stops].min()
+    np.testing.assert_array_equal(rollout.stop[:, 0], stopped.astype(float))
+    if stops:
+        assert not stopped[best] and z[best] == z[safe & ~stopped].min()
+        np.testing.assert_allclose(rollout.costs[stopped & safe], rollout.start_error + 1.0)
+        assert (stopped & safe).sum() >= 2
     else:
-        assert stops[best] and z[best] == z[safe].min()
+        assert stopped[best] and z[best] == z[safe].min()
+
+
+class UncertainStop(ZeroDeviation):
+    """A model unsure of every cut: P(stop) = 0.05 wherever a plane touches material."""
+
+    def stop_probability(self, features, actions):
+        return np.full(np.asarray(features).shape[0], 0.05)
+
+
+def test_expected_stop_cost_prefers_a_safe_cut_to_idling(workpiece):
+    """Two plans from the 20 mm box: idle (a plane above the part) and a cut to z = 17.5. The
+    expected cost, 0.95 d_CD(cut) + 0.05 (d_CD(now) + price), is below the idle plan's d_CD(now):
+    the cut is clearly better and the cost says so. The old constant form (1000 x P per step)
+    would have priced the cut 50 above the idle plan, as hand-computed here."""
+    initial, target = workpiece
+    planes = np.array([[[0.0, 0.0, 40.0]], [[0.0, 0.0, 17.5]]])
+    ev = RolloutEvaluator(target, backend="fast", stop_price=1.0)
+    r = ev.evaluate(initial, planes, UncertainStop(), 0.0)
+    idle, cut = r.costs
+    now, after = r.start_error, r.chamfer[1, 0]
+    np.testing.assert_allclose(idle, now)
+    np.testing.assert_allclose(cut, 0.95 * after + 0.05 * (now + 1.0))
+    assert cut < idle
+    assert after + 1000.0 * 0.05 > now  # the old form's verdict: idle
 
 
 # -- policies, episodes and MBRL ------------------------------------------------------------

@@ -23,9 +23,11 @@ STAGES: dict[str, tuple[str, str]] = {
     "mbrl": ("pipeline.stages.mbrl", "MBRL episodes of one seed and alpha, logged to MLflow."),
     "evaluate": ("pipeline.stages.evaluate", "Compare the methods on the training object."),
     "generalize": ("pipeline.stages.generalize", "Use the learned CSDM unchanged on other objects."),
+    "planners": ("pipeline.stages.planners", "Final shape error against the sample budget, per planner."),
     "report": ("pipeline.stages.report", "Build reports/report.html and its Markdown twin."),
     "render": ("pipeline.stages.render", "Draw an object or a saved cloud as a PNG."),
     "bench": ("pipeline.stages.bench", "Time one MPC planning step: fast exact cost vs brute force."),
+    "experiments": ("pipeline.stages.experiments", "Queue the documented DVC experiments, or collect them."),
     "record": (
         "pipeline.stages.record",
         "Grind a session on the virtual robot cell and write it as a ROS bag.",

@@ -143,7 +143,7 @@ def run_mbrl(
         if on_step is not None:
             step_cb = functools.partial(on_step, episode)
         result = run_episode(sim, policy, steps, plan_rng, step_cb)
-        steps_df = result.steps.copy()
+        steps_df = result.steps.loc[~result.steps["finished"].astype(bool)].copy()  # finished: no cut
         steps_df.insert(0, "episode", episode)
         data = pd.concat([data, steps_df], ignore_index=True)
         csdm = train_csdm(data, inputs, n_restarts, train_rng, stop_c)

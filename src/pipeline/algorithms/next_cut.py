@@ -106,17 +106,22 @@ def plan_next_cut(
 ) -> NextCut:
     """Plan the next plane from a state; ``mpc`` compares with the visible target.
 
-    The part is finished when the best sequence lowers the shape error by at most
-    ``finish_improvement`` (mm^2) at any step of its horizon.
+    The part is finished when no evaluated candidate lowers the shape error by more than
+    ``finish_improvement`` (mm^2) at any step of its horizon before an over-cut
+    (:attr:`pipeline.planning.mpc.Plan.best_improvement`, as the simulation's episodes decide).
+    The reported spread of the deviation is that of an actual cut, the model's noise included.
     """
     plan = mpc.plan(state, deviation, rng)
     pred = plan.predicted
     dz, var = float(pred.deviation[0, 0]), float(pred.variance[0, 0])
+    spread = getattr(deviation, "observation_variance", None)
+    if spread is not None and pred.features[0, 0, 0] > 0.0:
+        var = float(spread(pred.features[:, 0], plan.action[None])[0])
     std = float(np.sqrt(max(var, 0.0)))
     deepest = plan.action.copy()
     deepest[2] += dz - OVERCUT_SAFETY_SIGMAS * std
     now = float(chamfer(state, mpc.evaluator.target))
-    finished = now - float(np.min(pred.chamfer[0])) <= finish_improvement
+    finished = plan.best_improvement <= finish_improvement
     next_states, _, _ = CSAM(deviation).step(state, plan.action[None])
     return NextCut(
         action=plan.action,

@@ -2,8 +2,14 @@
 
 * Random: uniform actions, re-drawn while the commanded plane would over-cut the target.
 * Geometric: MPC with the GCM alone (:class:`~pipeline.models.deviation.ZeroDeviation`).
-* Proposed: MPC with the CSAM whose CSDM was learned by MBRL.
+* Proposed: MPC with the CSAM whose CSDM was learned by MBRL, with our additions to the
+  planner (depth sampled from the surface, stops priced by their expected cost, finished parts).
+* Proposed-paper: the same CSDMs, the paper's planner and cost exactly (z from the fixed
+  range, no stop term, never finished).
 * Proposed-GT: MPC with the simulator's true, noise-free deviation (the upper bound).
+
+A policy's :meth:`~Policy.reset` is called at the start of every episode: no planner state
+crosses episodes.
 """
 
 from __future__ import annotations
@@ -18,7 +24,7 @@ from pipeline.models.deviation import DeviationModel
 from pipeline.planning.mpc import MPC
 from pipeline.types import Cloud, FloatArray
 
-METHODS = ("Random", "Geometric", "Proposed", "Proposed-GT")
+METHODS = ("Random", "Geometric", "Proposed", "Proposed-paper", "Proposed-GT")
 
 
 @dataclass(frozen=True)
@@ -33,12 +39,20 @@ class Decision:
     """Predicted ``dz`` in mm (NaN for a method without a model)."""
     cost: float
     n_invalid: int
+    idle_candidates: float = float("nan")
+    """Share of the planner's candidates whose first plane touches nothing (NaN: no planner)."""
+    finished: bool = False
+    """The planner found nothing worth cutting: the step is recorded as finished, not cut."""
 
 
 class Policy(Protocol):
     name: str
 
     def act(self, state: Cloud, rng: np.random.Generator) -> Decision: ...
+
+    def reset(self) -> None:
+        """Forget any state kept from the last episode."""
+        ...
 
 
 class RandomPolicy:
@@ -61,9 +75,12 @@ class RandomPolicy:
                 return Decision(draws[safe[0]], np.nan, np.nan, np.nan, 0)
         raise RuntimeError(f"no non-over-cutting action in {self.max_draws} uniform draws")
 
+    def reset(self) -> None:
+        """Random keeps nothing."""
+
 
 class MPCPolicy:
-    """MPC with a given deviation model (Geometric, Proposed, Proposed-GT)."""
+    """MPC with a given deviation model (Geometric, Proposed, Proposed-paper, Proposed-GT)."""
 
     def __init__(self, name: str, mpc: MPC, deviation: DeviationModel) -> None:
         self.name = name
@@ -78,4 +95,9 @@ class MPCPolicy:
             predicted_deviation=float(plan.predicted.deviation[0, 0]),
             cost=plan.cost,
             n_invalid=plan.n_invalid,
+            idle_candidates=plan.idle_candidates,
+            finished=plan.finished,
         )
+
+    def reset(self) -> None:
+        self.mpc.reset()

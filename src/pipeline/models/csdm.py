@@ -66,6 +66,21 @@ def make_gp(n_inputs: int, n_restarts: int, seed: int) -> Pipeline:
     return make_pipeline(StandardScaler(), gp)
 
 
+def observation_noise(gp: Pipeline) -> float:
+    """The fitted white-noise variance of one output's GP in output units (mm^2): the
+    ``WhiteKernel`` level times the output variance ``normalize_y`` divided out."""
+    reg = gp[-1]
+    level = 0.0
+    stack = [reg.kernel_]
+    while stack:
+        k = stack.pop()
+        if isinstance(k, WhiteKernel):
+            level += float(k.noise_level)
+        stack.extend(getattr(k, name) for name in ("k1", "k2") if hasattr(k, name))
+    y_std = np.asarray(getattr(reg, "_y_train_std", 1.0), dtype=np.float64)
+    return level * float(np.square(y_std).reshape(-1)[0])
+
+
 class CSDM:
     """GP model of the cutting-surface deviation, ``dz = g(e, a)``.
 
@@ -126,25 +141,38 @@ class CSDM:
             self.gps.append(gp)
         return self
 
-    def predict_x(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Predictive mean and variance for raw inputs ``(K, n_inputs)``: ``(K, M)`` each."""
+    def predict_x(self, x: FloatArray, *, noise: bool = True) -> tuple[FloatArray, FloatArray]:
+        """Predictive mean and variance for raw inputs ``(K, n_inputs)``: ``(K, M)`` each.
+
+        ``noise=True`` (default) gives the variance of an actual cut, the fitted white-noise
+        level included: the spread ``grind plan`` reports. ``noise=False`` gives the GP's
+        latent variance ``k(x*, x*) - k*^T (K + sigma_n^2 I)^-1 k*``, the paper's variance cost
+        (eq. 6): what the model does not know, not the noise of the cell.
+        """
         if not self.gps:
             raise RuntimeError("the CSDM is not fitted")
         means, variances = [], []
         for gp in self.gps:
             mean, std = gp.predict(np.asarray(x, dtype=np.float64), return_std=True)
+            var = np.square(std)
+            if not noise:
+                var = np.maximum(var - observation_noise(gp), 0.0)
             means.append(mean)
-            variances.append(np.square(std))
+            variances.append(var)
         return np.stack(means, axis=1), np.stack(variances, axis=1)
 
     def predict(self, features: FloatArray, actions: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """The :class:`~pipeline.models.deviation.DeviationModel` face.
+        """The :class:`~pipeline.models.deviation.DeviationModel` face: the planner's belief.
 
-        Returns the mean ``dz`` (first output) ``(K,)`` and the variance averaged over the
-        outputs ``(K,)`` (the paper's ``1/M sum_j sigma_j^2``).
+        Returns the mean ``dz`` (first output) ``(K,)`` and the latent variance averaged over
+        the outputs ``(K,)`` (the paper's ``1/M sum_j sigma_j^2``, without the noise level).
         """
-        mean, var = self.predict_x(model_inputs(features, actions, self.inputs))
+        mean, var = self.predict_x(model_inputs(features, actions, self.inputs), noise=False)
         return mean[:, 0], var.mean(axis=1)
+
+    def observation_variance(self, features: FloatArray, actions: FloatArray) -> FloatArray:
+        """Variance ``(K,)`` of an actual cut's ``dz`` (noise included), averaged over outputs."""
+        return self.predict_x(model_inputs(features, actions, self.inputs))[1].mean(axis=1)
 
     def stop_probability(self, features: FloatArray, actions: FloatArray) -> FloatArray:
         """``P(protective stop)`` ``(K,)`` of the commanded planes (0 without a stop model)."""

@@ -4,7 +4,14 @@ Each step: roll K candidate sequences of H planes through the CSAM, score them w
 cost of :mod:`pipeline.planning.rollout`, let the optimizer pick the best, execute its first
 plane, re-plan at the next step. The variance weight follows the paper's eq. 7,
 ``eta = alpha (d_CD(s_t, target) / d_CD(s_L_init, s_L_target)) ** beta``, where ``s_L`` is
-the shape the CSDM was trained on. The planner keeps no state between calls.
+the shape the CSDM was trained on.
+
+Past the paper, all optional: candidates may be drawn as depths below the shape's surface
+(``depth_sampling="surface"``, every plane touches material), protective stops priced by
+their expected cost (``price_stops``), and a part called finished when no evaluated candidate
+is predicted to lower the shape error by more than ``finish_improvement``: nothing is cut then.
+The planner keeps no state between calls; an optimizer that does (iCEM's kept elites) is reset
+by :meth:`MPC.reset` at the start of an episode.
 """
 
 from __future__ import annotations
@@ -19,15 +26,17 @@ from pipeline.planning.optimizers import Optimizer
 from pipeline.planning.rollout import Rollout, RolloutEvaluator
 from pipeline.types import Cloud, FloatArray
 
+DEPTH_SAMPLINGS = ("fixed", "surface")
+
 
 @dataclass(frozen=True)
 class Plan:
     """The outcome of one planning step."""
 
     action: FloatArray
-    """``(3,)`` the plane to command now."""
+    """``(3,)`` the plane to command now, ``[roll, pitch, z]`` (z resolved from the depth)."""
     sequence: FloatArray
-    """``(H, 3)`` the best sequence (its first entry is ``action``)."""
+    """``(H, 3)`` the best sequence as the optimizer saw it (depths with ``surface``)."""
     cost: float
     eta: float
     n_invalid: int
@@ -36,6 +45,32 @@ class Plan:
     """The best sequence's rollout (K = 1): predicted shape errors, deviations, variances."""
     shape_error: float
     """``d_CD(s_t, target)`` of the state planned from."""
+    idle_candidates: float
+    """Share of the evaluated candidates whose first plane touches nothing."""
+    best_improvement: float
+    """Largest predicted decrease of the shape error over every candidate's steps up to its
+    first over-cut, mm^2."""
+    finished: bool
+    """``best_improvement`` is at most the finishing threshold: the part is done."""
+
+
+@dataclass
+class _Tally:
+    """What the cost function saw across an optimizer's populations."""
+
+    candidates: int = 0
+    idle: int = 0
+    lowest: float = np.inf
+
+    def add(self, rollout: Rollout) -> None:
+        self.candidates += rollout.features.shape[0]
+        self.idle += int((rollout.features[:, 0, 0] <= 0.0).sum())
+        # Steps up to (not including) a candidate's first over-cut count: an over-cut ruins the part.
+        clean = np.cumsum(rollout.overcut, axis=1) == 0
+        reached = np.where(clean, rollout.chamfer, np.inf)
+        if reached.size:
+            low = np.nanmin(np.where(np.isfinite(rollout.costs)[:, None], reached, np.inf))
+            self.lowest = min(self.lowest, float(low))
 
 
 class MPC:
@@ -45,10 +80,14 @@ class MPC:
     ----------
     evaluator : rolls out and scores sequences towards the target
     optimizer : random shooting, CEM, ...
-    lower, upper : (3,) float action bounds
+    lower, upper : (3,) float action bounds ``[roll, pitch, z]``
     horizon : H
     alpha, beta : variance-cost schedule (paper, eq. 7)
     reference_error : ``d_CD(s_L_init, s_L_target)`` of the shape the CSDM learned on
+    depth_sampling : ``fixed`` (z within the bounds, the paper) or ``surface``
+    depth_range : ``(lo, hi)`` mm, the sampled depth below the surface with ``surface``
+    price_stops : price protective stops by their expected cost (False: the paper's cost)
+    finish_improvement : mm^2, or None never to call a part finished (the paper)
     """
 
     def __init__(
@@ -61,9 +100,18 @@ class MPC:
         alpha: float,
         beta: float,
         reference_error: float,
+        *,
+        depth_sampling: str = "fixed",
+        depth_range: tuple[float, float] = (0.05, 8.0),
+        price_stops: bool = True,
+        finish_improvement: float | None = None,
     ) -> None:
         if reference_error <= 0.0:
             raise ValueError(f"reference_error must be positive, got {reference_error}")
+        if depth_sampling not in DEPTH_SAMPLINGS:
+            raise ValueError(f"depth_sampling must be fixed or surface, got {depth_sampling!r}")
+        if not 0.0 <= depth_range[0] < depth_range[1]:
+            raise ValueError(f"depth_range must be 0 <= lo < hi, got {depth_range}")
         self.evaluator = evaluator
         self.optimizer = optimizer
         self.lower = np.asarray(lower, dtype=np.float64)
@@ -72,27 +120,64 @@ class MPC:
         self.alpha = float(alpha)
         self.beta = float(beta)
         self.reference_error = float(reference_error)
+        self.surface = depth_sampling == "surface"
+        self.depth_range = (float(depth_range[0]), float(depth_range[1]))
+        self.price_stops = bool(price_stops)
+        self.finish_improvement = finish_improvement
+
+    @property
+    def bounds(self) -> tuple[FloatArray, FloatArray]:
+        """The optimizer's box: the action bounds, with the depth range as third component
+        under ``surface`` sampling."""
+        if not self.surface:
+            return self.lower, self.upper
+        lo, hi = self.lower.copy(), self.upper.copy()
+        lo[2], hi[2] = self.depth_range
+        return lo, hi
 
     def eta(self, shape_error: float) -> float:
         """The variance weight at a state of the given shape error."""
         return self.alpha * (shape_error / self.reference_error) ** self.beta
 
+    def reset(self) -> None:
+        """Forget what the optimizer kept from the last plan (call at the start of an episode)."""
+        reset = getattr(self.optimizer, "reset", None)
+        if reset is not None:
+            reset()
+
+    def rollout(self, state: Cloud, sequences: FloatArray, deviation: DeviationModel, eta: float) -> Rollout:
+        """Score sequences as this MPC does (its sampling and its cost)."""
+        return self.evaluator.evaluate(
+            state, sequences, deviation, eta, surface=self.surface, stops=self.price_stops
+        )
+
     def plan(self, state: Cloud, deviation: DeviationModel, rng: np.random.Generator) -> Plan:
         """Choose the next plane from ``state`` ``(D, 3)``."""
+        tally = _Tally()
         error = float(chamfer(state, self.evaluator.target))
         eta = self.eta(error)
 
         def cost_fn(sequences: FloatArray) -> FloatArray:
-            return self.evaluator.evaluate(state, sequences, deviation, eta).costs
+            rollout = self.rollout(state, sequences, deviation, eta)
+            tally.add(rollout)
+            return rollout.costs
 
-        result = self.optimizer.optimize(cost_fn, self.lower, self.upper, self.horizon, rng)
-        predicted = self.evaluator.evaluate(state, result.sequence[None], deviation, eta)
+        lower, upper = self.bounds
+        result = self.optimizer.optimize(cost_fn, lower, upper, self.horizon, rng)
+        predicted = self.rollout(state, result.sequence[None], deviation, eta)
+        action = result.sequence[0].copy()
+        action[2] = predicted.commanded_z[0, 0]
+        improvement = error - tally.lowest
+        finished = self.finish_improvement is not None and improvement <= self.finish_improvement
         return Plan(
-            action=result.sequence[0].copy(),
+            action=action,
             sequence=result.sequence,
             cost=result.cost,
             eta=eta,
             n_invalid=result.n_invalid,
             predicted=predicted,
             shape_error=error,
+            idle_candidates=tally.idle / tally.candidates if tally.candidates else float("nan"),
+            best_improvement=float(improvement),
+            finished=bool(finished),
         )

@@ -3,12 +3,21 @@
 ``optimize(cost_fn, lower, upper, horizon, rng)`` minimises ``cost_fn((K, H, 3)) -> (K,)``
 within box bounds and returns the best sequence found. A NaN or infinite cost never wins:
 it is ranked +inf, counted and reported (mbrl-lib's CEM ranks NaN near the top instead).
+
+Every optimizer evaluates at most ``n_samples`` candidates per ``optimize`` call in all, over
+all its iterations, and returns a sequence whose cost it evaluated (the returned cost is that
+sequence's). All randomness comes from ``rng``. The components of an action mean nothing to
+an optimizer: ``[roll, pitch, z]`` or ``[roll, pitch, depth]`` are just a box.
+
+Random shooting and CEM hold no state. iCEM and MPPI warm-start each plan from the previous
+one (shifted by one step), so they remember between calls within an episode; ``reset()``
+forgets that, and whoever runs episodes calls it at the start of each (a no-op for the others).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -16,6 +25,10 @@ import numpy as np
 from pipeline.types import ActionSequences, FloatArray
 
 CostFn = Callable[[ActionSequences], FloatArray]
+
+MIN_STD_FRAC = 0.02
+"""Floor of CEM's and iCEM's sampling std as a fraction of the bounds' width: without it the
+elites of a few iterations collapse to a point and the later populations stop exploring."""
 
 
 @dataclass(frozen=True)
@@ -37,6 +50,10 @@ class Optimizer(Protocol):
         self, cost_fn: CostFn, lower: FloatArray, upper: FloatArray, horizon: int, rng: np.random.Generator
     ) -> OptimizerResult: ...
 
+    def reset(self) -> None:
+        """Forget everything carried from earlier calls (call it at the start of an episode)."""
+        ...
+
 
 def _sanitize(costs: FloatArray) -> tuple[FloatArray, int]:
     c = np.asarray(costs, dtype=np.float64)
@@ -50,6 +67,71 @@ def uniform_sequences(
     """``(n, H, 3)`` sequences drawn uniformly within ``[lower, upper]`` ``(3,)``."""
     lo, hi = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
     return lo + (hi - lo) * rng.random((n, horizon, lo.shape[0]))
+
+
+def powerlaw_noise(beta: float, shape: tuple[int, ...], rng: np.random.Generator) -> FloatArray:
+    """Gaussian noise of unit variance whose power spectrum along the last axis goes as ``1 / f**beta``.
+
+    ``beta = 0`` is white noise, 1 pink, 2 red (Brownian-like: neighbouring entries move
+    together). The algorithm of Timmer & Koenig (1995) as in the ``colorednoise`` package that
+    iCEM (Pinneri et al. 2020) uses: scale the Fourier coefficients of white noise by
+    ``f ** (-beta / 2)`` and transform back; frequencies below ``1 / n`` (only the zero one)
+    take the lowest non-zero one's scale. With the MPC's short horizon (H = 5: the
+    frequencies 0, 0.2, 0.4) the colour only shifts power between a common offset of the whole
+    sequence and step-to-step changes; with H = 1 every beta gives white noise.
+
+    Parameters
+    ----------
+    beta : spectral exponent, >= 0
+    shape : (..., n) shape of the result; the colour runs along the last axis
+    """
+    n = int(shape[-1])
+    if n < 2 or beta == 0.0:
+        return rng.standard_normal(shape)
+    f = np.fft.rfftfreq(n)
+    scale = f.copy()
+    scale[0] = f[1]  # f_min = 1 / n
+    scale = scale ** (-beta / 2.0)
+    w = scale[1:].copy()
+    w[-1] *= (1 + (n % 2)) / 2.0  # the Nyquist coefficient of an even n is real
+    sigma = 2.0 * np.sqrt(np.sum(w**2)) / n
+    coeff_shape = (*shape[:-1], len(f))
+    real = rng.standard_normal(coeff_shape) * scale
+    imag = rng.standard_normal(coeff_shape) * scale
+    if n % 2 == 0:
+        imag[..., -1] = 0.0
+        real[..., -1] *= np.sqrt(2.0)
+    imag[..., 0] = 0.0
+    real[..., 0] *= np.sqrt(2.0)
+    return np.fft.irfft(real + 1j * imag, n=n, axis=-1) / sigma
+
+
+def _shift(sequences: FloatArray, last: FloatArray) -> FloatArray:
+    """``(n, H, 3)`` sequences moved one step earlier, ``last`` ``(n, 3)`` or ``(3,)`` the freed last step."""
+    out = np.empty_like(sequences)
+    out[:, :-1] = sequences[:, 1:]
+    out[:, -1] = last
+    return out
+
+
+def _start(memory: FloatArray | None, shape: tuple[int, int], lo: FloatArray, hi: FloatArray) -> FloatArray:
+    """The mean a plan starts from: the remembered one (clipped to today's box) if it has
+    ``shape``, else the box centre."""
+    if memory is not None and memory.shape == shape:
+        return np.clip(memory, lo, hi)
+    return np.broadcast_to((lo + hi) / 2.0, shape).copy()
+
+
+def _split_budget(n_samples: int, iterations: int, decay: float, smallest: int) -> list[int]:
+    """Population sizes ``N_i ~ N_0 decay**-i`` that sum to exactly ``n_samples``, each at
+    least ``smallest``; fewer iterations where the budget cannot feed them all."""
+    iterations = max(1, min(iterations, n_samples // smallest))
+    weights = float(decay) ** -np.arange(iterations, dtype=np.float64)
+    sizes = np.maximum(np.floor(n_samples * weights / weights.sum()).astype(int), smallest)
+    while sizes.sum() > n_samples:  # the floor of `smallest` overshot: take from the largest
+        sizes[int(np.argmax(sizes))] -= 1
+    sizes[0] += n_samples - int(sizes.sum())
+    return [int(s) for s in sizes]
 
 
 @dataclass(frozen=True)
@@ -66,6 +148,9 @@ class RandomShooting:
         best = int(np.argmin(costs))
         return OptimizerResult(candidates[best].copy(), float(costs[best]), self.n_samples, n_bad)
 
+    def reset(self) -> None:
+        """Nothing to forget: random shooting holds no state."""
+
 
 @dataclass(frozen=True)
 class CEM:
@@ -79,7 +164,7 @@ class CEM:
     n_samples: int = 1000
     iterations: int = 4
     elite_frac: float = 0.1
-    min_std_frac: float = 0.02
+    min_std_frac: float = MIN_STD_FRAC
     """Floor of the sampling std as a fraction of the bounds' width (keeps exploring)."""
 
     def optimize(
@@ -108,11 +193,198 @@ class CEM:
             std = np.maximum(elites.std(axis=0), self.min_std_frac * (hi - lo))
         return OptimizerResult(best_seq, best_cost, n_eval, n_bad)
 
+    def reset(self) -> None:
+        """Nothing to forget: CEM holds no state."""
 
-def make_optimizer(name: str, n_samples: int, iterations: int = 4, elite_frac: float = 0.1) -> Optimizer:
-    """``random_shooting`` or ``cem`` at a budget of ``n_samples`` candidates per plan."""
+
+@dataclass
+class ICEM:
+    """Improved CEM (Pinneri et al. 2020, as mbrl-lib's ``ICEMOptimizer``) at the same budget.
+
+    Per plan: ``iterations`` Gaussian populations around a mean (the box centre, or the
+    previous plan's mean shifted by one step), their noise coloured along the horizon
+    (:func:`powerlaw_noise` with ``noise_beta``) and clipped to the bounds; the population
+    shrinks by ``decay`` each iteration, the sizes summing to exactly ``n_samples``. Elites
+    are the best ``elite_frac`` of the first population's size; each next iteration ranks its
+    new candidates together with the best ``keep_elites_frac`` of the previous elites (their
+    costs known, not evaluated again); the last one evaluates the mean itself. The first
+    population of a plan holds the previous plan's kept elites shifted by one step (the freed
+    last step drawn uniformly), evaluated afresh since the state moved on. The result is the
+    best sequence evaluated.
+
+    State between calls (the shifted mean and elites) lives in this object until
+    :meth:`reset`; a state of another horizon is ignored.
+    """
+
+    n_samples: int = 1000
+    iterations: int = 4
+    elite_frac: float = 0.1
+    keep_elites_frac: float = 0.3
+    noise_beta: float = 2.0
+    decay: float = 1.25
+    """Population decay gamma: ``N_i`` proportional to ``gamma ** -i`` (Pinneri: 1.25)."""
+    init_std_frac: float = 0.5
+    """Initial std of every component, as a fraction of the bounds' width."""
+    momentum: float = 0.1
+    """New mean = (1 - momentum) elites' mean + momentum old mean (Pinneri: 0.1), the same for the std."""
+    min_std_frac: float = MIN_STD_FRAC
+    _mean: FloatArray | None = field(default=None, init=False, repr=False, compare=False)
+    _elites: FloatArray | None = field(default=None, init=False, repr=False, compare=False)
+
+    def reset(self) -> None:
+        """Forget the previous plan's mean and elites: the next plan starts from the box centre."""
+        self._mean = None
+        self._elites = None
+
+    def optimize(
+        self, cost_fn: CostFn, lower: FloatArray, upper: FloatArray, horizon: int, rng: np.random.Generator
+    ) -> OptimizerResult:
+        lo, hi = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
+        width, shape = hi - lo, (horizon, lo.shape[0])
+        sizes = _split_budget(self.n_samples, self.iterations, self.decay, 2)
+        n_elite = max(1, min(round(self.elite_frac * sizes[0]), sizes[-1]))
+        n_keep = round(self.keep_elites_frac * n_elite)
+        mean = _start(self._mean, shape, lo, hi)
+        warm = self._mean is not None and self._mean.shape == shape
+        carried = self._elites if warm and self._elites is not None else np.empty((0, *shape))
+        std = np.broadcast_to(self.init_std_frac * width, shape).copy()
+        kept, kept_costs = np.empty((0, *shape)), np.empty(0)
+        best_seq: FloatArray | None = None
+        best_cost, n_eval, n_bad = np.inf, 0, 0
+        for it, size in enumerate(sizes):
+            noise = powerlaw_noise(self.noise_beta, (size, shape[1], horizon), rng).transpose(0, 2, 1)
+            candidates = np.clip(mean + std * noise, lo, hi)
+            if it == 0 and len(carried):
+                m = min(len(carried), n_keep, size)
+                fresh = lo + width * rng.random((m, shape[1]))
+                candidates[:m] = np.clip(_shift(carried[:m], fresh), lo, hi)
+            if it == len(sizes) - 1:
+                candidates[-1] = mean
+            costs, bad = _sanitize(cost_fn(candidates))
+            n_eval, n_bad = n_eval + size, n_bad + bad
+            pool = np.concatenate([kept, candidates])
+            pool_costs = np.concatenate([kept_costs, costs])
+            order = np.argsort(pool_costs, kind="stable")
+            if best_seq is None or pool_costs[order[0]] < best_cost:
+                best_cost, best_seq = float(pool_costs[order[0]]), pool[order[0]].copy()
+            elites = pool[order[:n_elite]]
+            mean = (1.0 - self.momentum) * elites.mean(axis=0) + self.momentum * mean
+            std = (1.0 - self.momentum) * elites.std(axis=0) + self.momentum * std
+            std = np.maximum(std, self.min_std_frac * width)
+            kept, kept_costs = pool[order[:n_keep]], pool_costs[order[:n_keep]]
+        assert best_seq is not None  # sizes is never empty
+        remember = horizon > 1  # with H = 1 nothing of a plan is left for the next step
+        self._mean = _shift(mean[None], (lo + hi) / 2.0)[0] if remember else None
+        self._elites = kept.copy() if remember else None
+        return OptimizerResult(best_seq, best_cost, n_eval, n_bad)
+
+
+@dataclass
+class MPPI:
+    """Model predictive path integral control (Williams et al. 2017) at the same budget.
+
+    Per plan, ``iterations`` populations of Gaussian perturbations (std ``noise_std_frac`` of
+    the bounds' width) around a mean sequence: the box centre, or the previous plan's result
+    shifted by one step. Each population's first candidate is the mean itself; the next mean
+    is the average of the population weighted by ``exp(-(c - c_min) / lambda)``. The cost
+    scale changes by orders over an episode (mm^2 of shape error, 1000s of penalties), so
+    ``lambda = temperature x (the population's 10th-percentile cost - c_min)``: a candidate
+    at that percentile weighs ``exp(-1 / temperature)`` of the best. One evaluation is kept
+    for the final mean; the result is the best sequence evaluated, the final mean included.
+    NaN or infinite costs weigh 0. The shifted result stays in this object until :meth:`reset`.
+    """
+
+    n_samples: int = 1000
+    iterations: int = 2
+    temperature: float = 1.0
+    noise_std_frac: float = 0.25
+    _mean: FloatArray | None = field(default=None, init=False, repr=False, compare=False)
+
+    def reset(self) -> None:
+        """Forget the previous plan: the next one starts from the box centre."""
+        self._mean = None
+
+    def optimize(
+        self, cost_fn: CostFn, lower: FloatArray, upper: FloatArray, horizon: int, rng: np.random.Generator
+    ) -> OptimizerResult:
+        lo, hi = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
+        shape = (horizon, lo.shape[0])
+        mean = _start(self._mean, shape, lo, hi)
+        std = self.noise_std_frac * (hi - lo)
+        best_seq: FloatArray | None = None
+        best_cost, n_eval, n_bad = np.inf, 0, 0
+
+        def evaluate(candidates: FloatArray) -> FloatArray:
+            nonlocal best_seq, best_cost, n_eval, n_bad
+            costs, bad = _sanitize(cost_fn(candidates))
+            n_eval, n_bad = n_eval + len(candidates), n_bad + bad
+            i = int(np.argmin(costs))
+            if best_seq is None or costs[i] < best_cost:
+                best_cost, best_seq = float(costs[i]), candidates[i].copy()
+            return costs
+
+        for size in _split_budget(self.n_samples - 1, self.iterations, 1.0, 2):
+            candidates = np.clip(mean + std * rng.standard_normal((size, *shape)), lo, hi)
+            candidates[0] = mean
+            costs = evaluate(candidates)
+            if np.isfinite(costs).any():
+                mean = np.tensordot(mppi_weights(costs, self.temperature), candidates, axes=1)
+        evaluate(mean[None].copy())
+        assert best_seq is not None
+        self._mean = _shift(best_seq[None], (lo + hi) / 2.0)[0] if horizon > 1 else None
+        return OptimizerResult(best_seq, best_cost, n_eval, n_bad)
+
+
+def mppi_weights(costs: FloatArray, temperature: float) -> FloatArray:
+    """``(K,)`` MPPI weights summing to 1 of ``(K,)`` costs with at least one finite.
+
+    ``exp(-(c - c_min) / lambda)`` with ``lambda = temperature x (10th percentile - c_min)``
+    of the finite costs; NaN or infinite costs weigh 0; where the lowest tenth ties, the
+    tied minima share the weight.
+    """
+    finite = np.isfinite(costs)
+    c = np.where(finite, costs, np.inf)
+    c_min = c[finite].min()
+    lam = temperature * (np.percentile(c[finite], 10.0) - c_min)
+    if lam > 0.0:
+        w = np.exp(-(c - c_min) / lam)
+    else:
+        w = (c == c_min).astype(np.float64)
+    return w / w.sum()
+
+
+OPTIMIZERS = ("random_shooting", "cem", "icem", "mppi")
+"""Names :func:`make_optimizer` knows."""
+
+
+def make_optimizer(
+    name: str,
+    n_samples: int,
+    iterations: int = 4,
+    elite_frac: float = 0.1,
+    *,
+    icem_iterations: int = 4,
+    icem_elite_frac: float = 0.1,
+    icem_keep_elites_frac: float = 0.3,
+    icem_noise_beta: float = 2.0,
+    icem_decay: float = 1.25,
+    mppi_iterations: int = 2,
+    mppi_temperature: float = 1.0,
+    mppi_noise_std_frac: float = 0.25,
+) -> Optimizer:
+    """One of :data:`OPTIMIZERS` at a budget of ``n_samples`` candidates per plan.
+
+    ``iterations`` and ``elite_frac`` are CEM's; the keyword-only settings iCEM's and MPPI's.
+    Each call builds a fresh optimizer (no state from any earlier one).
+    """
     if name == "random_shooting":
         return RandomShooting(n_samples)
     if name == "cem":
         return CEM(n_samples, iterations, elite_frac)
-    raise ValueError(f"unknown optimizer {name!r} (random_shooting or cem)")
+    if name == "icem":
+        return ICEM(
+            n_samples, icem_iterations, icem_elite_frac, icem_keep_elites_frac, icem_noise_beta, icem_decay
+        )
+    if name == "mppi":
+        return MPPI(n_samples, mppi_iterations, mppi_temperature, mppi_noise_std_frac)
+    raise ValueError(f"unknown optimizer {name!r} ({', '.join(OPTIMIZERS)})")

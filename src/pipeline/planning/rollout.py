@@ -2,27 +2,37 @@
 
 For K candidate sequences of H planes from the current state ``s_t``, step ``tau`` computes
 the removal features of the commanded plane on the predicted cloud, asks the deviation model
-for ``dz`` and its variance, cuts the plane actually predicted (``z + dz``) and scores the
-result:
+for ``dz``, its variance and its stop probability ``P``, cuts the plane actually predicted
+(``z + dz``) and scores the result. The paper's cost (``stops=False``):
 
-``C = mean_tau [ d_CD(s_hat_tau, target) + penalty * overcut_tau + eta * var_tau
-+ stop_penalty * p_stop_tau ]``
+``C = mean_tau [ d_CD(s_hat_tau, target) + penalty * overcut_tau + eta * var_tau ]``
 
-where ``overcut_tau`` says the predicted plane has a target point on its removed side and
-``p_stop_tau`` is the deviation model's probability of a protective stop (ours, past the
-paper: :mod:`pipeline.models.stop`; 0 for a model that knows no stop). A plane that removes
-nothing touches nothing: its deviation, variance and stop probability are 0.
+and ours (``stops=True``) prices a protective stop by what it costs: a stopped step leaves the
+shape almost as it was, so a step's shape term is its expectation
+
+``(1 - P) d_CD(s_hat_tau, target) + P (d_CD(s_hat_{tau-1}, target) + stop_price)``
+
+with ``stop_price`` the safety price of one stop in units of the shape error. The rollout then
+goes on from the cut (the likelier branch while ``P < 1/2``, which a planner that pays for stops
+keeps to). ``overcut_tau`` says the predicted plane has a target point on its removed side. A
+plane that removes nothing touches nothing: its deviation, variance and stop probability are 0.
+
+A candidate's third component is z, the plane's offset (``surface=False``, the paper), or
+(``surface=True``, ours) a depth below the highest point of the current or predicted shape
+along the plane's normal, converted to z for each predicted state inside the rollout; every
+plane then touches material. :attr:`Rollout.commanded_z` holds the z's either way.
 
 Two implementations share this contract. :class:`RolloutEvaluator` with ``backend="fast"``
 runs compiled, incremental, exact kernels on the CPU (:mod:`pipeline.geometry.kernels`);
 ``backend="torch"`` is the straightforward batched brute force (every pair of points, every
-candidate), kept as the reference the fast path is checked against and used on a GPU, where
-brute force is fast. ``backend="auto"`` picks torch on CUDA when present, else fast.
+candidate, :mod:`pipeline.planning.reference`), kept as the reference the fast path is checked
+against and used on a GPU, where brute force is fast. ``backend="auto"`` picks torch on CUDA
+when present, else fast.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -32,9 +42,6 @@ from pipeline.geometry import kernels
 from pipeline.geometry.planes import plane_frames
 from pipeline.models.deviation import DeviationModel, predict_deviation
 from pipeline.types import ActionSequences, Cloud, FloatArray
-
-EXACT_CDIST = "donot_use_mm_for_euclid_dist"
-"""torch.cdist mode that computes each distance from coordinate differences."""
 
 GRID_CELL_FACTOR = 4.0
 """Ring-search grid cell edge as a multiple of the target's median point spacing: about two
@@ -93,6 +100,10 @@ class Rollout:
     """``(K, H, 4)`` removal features of the commanded planes."""
     stop: FloatArray
     """``(K, H)`` predicted probability of a protective stop."""
+    commanded_z: FloatArray
+    """``(K, H)`` offset z of every commanded plane (resolved from the depth with ``surface``)."""
+    start_error: float
+    """``d_CD(s_t, target)`` of the state rolled out from."""
 
 
 def _check_sequences(sequences: ActionSequences) -> FloatArray:
@@ -104,31 +115,61 @@ def _check_sequences(sequences: ActionSequences) -> FloatArray:
 
 @dataclass(frozen=True)
 class Penalties:
-    """The constraint terms of the cost, each added per step."""
+    """The constraint terms of the cost."""
 
     overcut: float = 1000.0
     """Cost of a step whose predicted plane cuts the target (paper: 1000)."""
-    stop: float = 1000.0
-    """Cost of a step per unit of predicted protective-stop probability."""
+    stop_price: float = 1.0
+    """Safety price of one protective stop beyond the step it wastes, mm^2 (ours)."""
 
 
-def _assemble(
-    chamfer: FloatArray,
-    overcut: FloatArray,
-    variance: FloatArray,
-    deviation: FloatArray,
-    features: FloatArray,
-    stop: FloatArray,
-    eta: float,
-    penalties: Penalties,
+@dataclass(frozen=True)
+class StepOutcomes:
+    """What K candidates' H steps predicted, each ``(K, H)`` but ``features`` ``(K, H, 4)``."""
+
+    chamfer: FloatArray
+    overcut: FloatArray
+    variance: FloatArray
+    deviation: FloatArray
+    features: FloatArray
+    stop: FloatArray
+    commanded_z: FloatArray
+
+
+def empty_outcomes(k_count: int, horizon: int) -> StepOutcomes:
+    """Unfilled outcome arrays for K candidates of H steps."""
+    kh = (k_count, horizon)
+    return StepOutcomes(
+        chamfer=np.empty(kh), overcut=np.empty(kh), variance=np.empty(kh), deviation=np.empty(kh),
+        features=np.empty((*kh, 4)), stop=np.empty(kh), commanded_z=np.empty(kh),
+    )  # fmt: skip
+
+
+def assemble(
+    out: StepOutcomes, start_error: float, eta: float, penalties: Penalties, stops: bool = True
 ) -> Rollout:
-    costs = (chamfer + penalties.overcut * overcut + eta * variance + penalties.stop * stop).mean(axis=1)
+    """Score the outcomes: the paper's cost, or with ``stops`` the expected cost of each step."""
+    shape = out.chamfer
+    if stops:
+        before = np.concatenate([np.full((shape.shape[0], 1), start_error), shape[:, :-1]], axis=1)
+        p = np.clip(out.stop, 0.0, 1.0)
+        shape = (1.0 - p) * shape + p * (before + penalties.stop_price)
+    costs = (shape + penalties.overcut * out.overcut + eta * out.variance).mean(axis=1)
     # A NaN deviation makes the plane n.p = z + NaN, which the geometry reads as "cuts
     # nothing": a finite, harmless-looking cost. The sequence is broken, so its cost is NaN
     # (the optimizers rank NaN last and count it).
-    broken = ~(np.isfinite(deviation) & np.isfinite(variance) & np.isfinite(stop)).all(axis=1)
+    finite = np.isfinite(out.deviation) & np.isfinite(out.variance) & np.isfinite(out.stop)
+    broken = ~(finite & np.isfinite(out.commanded_z)).all(axis=1)
     costs = np.where(broken, np.nan, costs)
-    return Rollout(costs, chamfer, overcut.astype(bool), variance, deviation, features, stop)
+    return Rollout(
+        costs, out.chamfer, out.overcut.astype(bool), out.variance, out.deviation, out.features,
+        out.stop, out.commanded_z, float(start_error),
+    )  # fmt: skip
+
+
+def support(normals: FloatArray, points: Cloud) -> FloatArray:
+    """``max_p n.p`` ``(K,)`` of K normals ``(K, 3)`` over a cloud (its hull vertices suffice)."""
+    return np.asarray(normals @ np.asarray(points, dtype=np.float64).T).max(axis=1)
 
 
 def _median_spacing(points: FloatArray) -> float:
@@ -179,10 +220,10 @@ class RolloutEvaluator:
         Target cloud.
     overcut_penalty : float
         Cost added at a step whose predicted plane over-cuts (paper: 1000).
-    stop_penalty : float
-        Cost added at a step per unit of predicted protective-stop probability.
     backend : {"auto", "fast", "torch"}
     device : torch device for the torch backend (default: CUDA when available, else CPU).
+    stop_price : float
+        Safety price of one protective stop, mm^2 (see the module docstring).
     overcut_target : (Do, 3) float, optional
         The cloud the over-cut check uses when it differs from the Chamfer's target: on a real
         cell the Chamfer compares what the sensor sees (:mod:`pipeline.perception.state`)
@@ -196,13 +237,13 @@ class RolloutEvaluator:
         overcut_penalty: float = 1000.0,
         backend: str = "auto",
         device: str | None = None,
-        stop_penalty: float = 1000.0,
+        stop_price: float = 1.0,
         overcut_target: Cloud | None = None,
     ) -> None:
         if backend not in ("auto", "fast", "torch"):
             raise ValueError(f"backend must be auto, fast or torch, got {backend!r}")
         self.target = np.ascontiguousarray(target, dtype=np.float64)
-        self.penalties = Penalties(float(overcut_penalty), float(stop_penalty))
+        self.penalties = Penalties(float(overcut_penalty), float(stop_price))
         self.overcut_target = None if overcut_target is None else _hull_vertices(overcut_target)
         cuda = torch.cuda.is_available()
         self.device = torch.device(device or ("cuda" if cuda else "cpu"))
@@ -214,30 +255,64 @@ class RolloutEvaluator:
         self._workspace: kernels.RolloutBuffers | None = None
 
     def evaluate(
-        self, state: Cloud, sequences: ActionSequences, deviation: DeviationModel, eta: float
+        self,
+        state: Cloud,
+        sequences: ActionSequences,
+        deviation: DeviationModel,
+        eta: float,
+        *,
+        surface: bool = False,
+        stops: bool = True,
     ) -> Rollout:
-        """Roll out and score ``sequences`` ``(K, H, 3)`` from ``state`` ``(D, 3)``."""
-        if self.backend == "torch":
-            rollout = self.evaluate_reference(state, sequences, deviation, eta)
-        else:
-            rollout = self.evaluate_fast(state, sequences, deviation, eta)
-        return rollout if self.overcut_target is None else self._with_overcut_target(sequences, rollout, eta)
+        """Roll out and score ``sequences`` ``(K, H, 3)`` from ``state`` ``(D, 3)``.
 
-    def _with_overcut_target(self, sequences: ActionSequences, rollout: Rollout, eta: float) -> Rollout:
-        """The rollout with its over-cut flags widened to :attr:`overcut_target` (the vertices of
-        the cloud's convex hull: a plane's support over a cloud is its support over the hull)."""
-        assert self.overcut_target is not None
+        ``surface``: the third components are depths below the shape's highest point along
+        each plane's normal, not offsets. ``stops``: price protective stops (ours); False gives
+        the paper's cost.
+        """
         seq = _check_sequences(sequences)
+        s = np.ascontiguousarray(state, dtype=np.float64)
+        if self.backend == "torch":
+            from pipeline.planning.reference import rollout_reference
+
+            out, start_error = rollout_reference(self.target, s, seq, deviation, self.device, surface)
+        else:
+            out, start_error = self._outcomes_fast(s, seq, deviation, surface)
+        if self.overcut_target is not None:
+            out = self._with_overcut_target(seq, out)
+        return assemble(out, start_error, eta, self.penalties, stops)
+
+    def evaluate_reference(
+        self, state: Cloud, sequences: ActionSequences, deviation: DeviationModel, eta: float, **kw: bool
+    ) -> Rollout:
+        """The torch brute force whatever the backend: the reference the fast path is tested on."""
+        return self._evaluate_with("torch", state, sequences, deviation, eta, **kw)
+
+    def evaluate_fast(
+        self, state: Cloud, sequences: ActionSequences, deviation: DeviationModel, eta: float, **kw: bool
+    ) -> Rollout:
+        """The compiled CPU kernels whatever the backend."""
+        return self._evaluate_with("fast", state, sequences, deviation, eta, **kw)
+
+    def _evaluate_with(
+        self, backend: str, state: Cloud, sequences: ActionSequences, deviation: DeviationModel,
+        eta: float, **kw: bool,
+    ) -> Rollout:  # fmt: skip
+        chosen, self.backend = self.backend, backend
+        try:
+            return self.evaluate(state, sequences, deviation, eta, **kw)
+        finally:
+            self.backend = chosen
+
+    def _with_overcut_target(self, seq: FloatArray, out: StepOutcomes) -> StepOutcomes:
+        """The outcomes with their over-cut flags widened to :attr:`overcut_target` (the vertices
+        of the cloud's convex hull: a plane's support over a cloud is its support over the hull)."""
+        assert self.overcut_target is not None
         normals = plane_frames(seq)[..., 2, :]  # (K, H, 3)
         # One horizon step at a time: (K, Do) dot products, not (K, H, Do).
-        support = np.stack(
-            [(normals[:, tau] @ self.overcut_target.T).max(axis=1) for tau in range(seq.shape[1])], 1
-        )
-        wider = rollout.overcut.astype(bool) | (support > seq[..., 2] + rollout.deviation)
-        return _assemble(
-            rollout.chamfer, wider.astype(np.float64), rollout.variance, rollout.deviation,
-            rollout.features, rollout.stop, eta, self.penalties,
-        )  # fmt: skip
+        top = np.stack([support(normals[:, tau], self.overcut_target) for tau in range(seq.shape[1])], 1)
+        wider = out.overcut.astype(bool) | (top > out.commanded_z + out.deviation)
+        return replace(out, overcut=wider.astype(np.float64))
 
     # -- the fast, exact CPU path ------------------------------------------------------------
 
@@ -279,115 +354,53 @@ class RolloutEvaluator:
         ws.n_changed[:] = 0
         return ws
 
-    def evaluate_fast(
-        self, state: Cloud, sequences: ActionSequences, deviation: DeviationModel, eta: float
-    ) -> Rollout:
-        """Compiled incremental kernels; same contract as :meth:`evaluate`."""
-        seq = _check_sequences(sequences)
-        s = np.ascontiguousarray(state, dtype=np.float64)
+    def _outcomes_fast(
+        self, s: FloatArray, seq: FloatArray, deviation: DeviationModel, surface: bool = False
+    ) -> tuple[StepOutcomes, float]:
+        """Compiled incremental kernels: the outcomes of ``seq`` ``(K, H, 3)`` from ``s`` and
+        the state's own shape error."""
         k_count, horizon = seq.shape[:2]
         tg = self._grid(s)
         st = kernels.build_state_index(
             s, tg, BLOCK_CELL_FACTOR * self.spacing, MOVED_CELL_FACTOR * self.spacing
         )
+        start_error = st.to_sum / s.shape[0] + st.from_sum / tg.points.shape[0]
         buf = self._buffers(k_count, s.shape[0])
         frames = np.ascontiguousarray(plane_frames(seq))  # (K, H, 3, 3)
         scale = max(np.abs(s).max(), np.abs(tg.points).max())
-        chamfer = np.empty((k_count, horizon))
-        overcut = np.empty((k_count, horizon))
-        variance = np.empty((k_count, horizon))
-        dzs = np.empty((k_count, horizon))
-        stops = np.empty((k_count, horizon))
-        feats = np.empty((k_count, horizon, 4))
+        out = empty_outcomes(k_count, horizon)
         if k_count == 0 or horizon == 0:
-            return _assemble(chamfer, overcut, variance, dzs, feats, stops, eta, self.penalties)
-        commanded = np.ascontiguousarray(seq[:, :, 2].T)  # (H, K)
-        tol = max(tg.tol, kernels.tolerance(max(scale, _finite_max_abs(commanded))))
+            return out, start_error
+        given = np.ascontiguousarray(seq[:, :, 2].T)  # (H, K): z, or depths with surface
+        if surface:
+            out.commanded_z[:, 0] = support(frames[:, 0, 2], _hull_vertices(s)) - given[0]
+            # A resolved z is a support (|n.p| <= sqrt(3) max |coordinate|) minus a depth.
+            reach = 2.0 * scale + _finite_max_abs(given)
+        else:
+            out.commanded_z[:] = seq[:, :, 2]
+            reach = max(scale, _finite_max_abs(given))
+        tol = max(tg.tol, kernels.tolerance(reach))
         workers = kernels.workers(k_count)
         first = np.ascontiguousarray(frames[:, 0])
-        feats[:, 0] = kernels.state_features(st, first, commanded[0], tol, workers)
+        out.features[:, 0] = kernels.state_features(
+            st, first, np.ascontiguousarray(out.commanded_z[:, 0]), tol, workers
+        )
         for tau in range(horizon):
-            actions = np.ascontiguousarray(seq[:, tau])
-            pred = predict_deviation(deviation, feats[:, tau], actions)
-            dzs[:, tau], variance[:, tau], stops[:, tau] = pred
+            actions = seq[:, tau].copy()  # a copy: the caller's sequences stay as given
+            actions[:, 2] = out.commanded_z[:, tau]
+            pred = predict_deviation(deviation, out.features[:, tau], actions)
+            out.deviation[:, tau], out.variance[:, tau], out.stop[:, tau] = pred
             normals = np.ascontiguousarray(frames[:, tau, 2])
-            offsets = actions[:, 2] + dzs[:, tau]
+            offsets = actions[:, 2] + out.deviation[:, tau]
             last = tau + 1 == horizon
             next_frames = np.empty((0, 3, 3)) if last else np.ascontiguousarray(frames[:, tau + 1])
-            next_offsets = np.empty(0) if last else commanded[tau + 1]
+            next_given = np.empty(0) if last else given[tau + 1]
             step_tol = max(tol, kernels.tolerance(_finite_max_abs(offsets)))
-            chamfer[:, tau], overcut[:, tau], f = kernels.rollout_step(
-                tg, st, buf, normals, offsets, next_frames, next_offsets, step_tol, workers
+            chamfer, overcut, f, next_z = kernels.rollout_step(
+                tg, st, buf, normals, offsets, next_frames, next_given, step_tol, workers, surface
             )
+            out.chamfer[:, tau], out.overcut[:, tau] = chamfer, overcut
             if not last:
-                feats[:, tau + 1] = f
-        return _assemble(chamfer, overcut, variance, dzs, feats, stops, eta, self.penalties)
-
-    # -- the brute-force reference (torch; the GPU path) ----------------------------------
-
-    def evaluate_reference(
-        self,
-        state: Cloud,
-        sequences: ActionSequences,
-        deviation: DeviationModel,
-        eta: float,
-        chunk_pairs: int = 2**23,
-    ) -> Rollout:
-        """Straightforward batched brute force in torch; same contract as :meth:`evaluate`.
-
-        Every step computes all ``D x Dt`` distances of every candidate (``torch.cdist``
-        without the matrix-product shortcut, whose cancellation would cost exactness; in
-        chunks of at most ``chunk_pairs`` pairs), float64 throughout.
-        """
-        seq = _check_sequences(sequences)
-        dev = self.device
-        k_count, horizon = seq.shape[:2]
-        target = torch.as_tensor(self.target, device=dev)
-        start = torch.as_tensor(np.asarray(state, dtype=np.float64), device=dev)
-        clouds = start.expand(k_count, -1, -1).clone()
-        d_count, t_count = clouds.shape[1], target.shape[0]
-        chunk = max(1, chunk_pairs // (d_count * t_count))
-        chamfer = np.empty((k_count, horizon))
-        overcut = np.empty((k_count, horizon))
-        variance = np.empty((k_count, horizon))
-        dzs = np.empty((k_count, horizon))
-        stops = np.empty((k_count, horizon))
-        feats = np.empty((k_count, horizon, 4))
-        for tau in range(horizon):
-            actions = seq[:, tau]
-            frames = torch.as_tensor(plane_frames(actions), device=dev)
-            offsets = torch.as_tensor(actions[:, 2], device=dev)
-            coords = torch.einsum("kdj,kaj->kda", clouds, frames)  # (K, D, 3): u, v, height + z
-            height = coords[..., 2] - offsets[:, None]
-            removed = height > 0
-            count = removed.sum(dim=1)
-            any_removed = count > 0
-            v_geom = torch.where(removed, height, 0.0).sum(dim=1) / count.clamp(min=1)
-            inf = torch.tensor(torch.inf, dtype=torch.float64, device=dev)
-            ext = [
-                torch.where(
-                    any_removed,
-                    torch.where(removed, coords[..., a], -inf).amax(dim=1)
-                    - torch.where(removed, coords[..., a], inf).amin(dim=1),
-                    0.0,
-                )
-                for a in (0, 1)
-            ]
-            depth = torch.where(removed, height, 0.0).amax(dim=1)
-            f = torch.stack([v_geom, ext[0], ext[1], depth], dim=1).cpu().numpy()
-            feats[:, tau] = f
-            dzs[:, tau], variance[:, tau], stops[:, tau] = predict_deviation(deviation, f, actions)
-            normals = frames[:, 2]
-            cut = offsets + torch.as_tensor(dzs[:, tau], device=dev)
-            s = torch.einsum("kdj,kj->kd", clouds, normals) - cut[:, None]
-            moved = s > 0
-            clouds = torch.where(moved[..., None], clouds - s[..., None] * normals[:, None, :], clouds)
-            support = (normals @ target.T).amax(dim=1)
-            overcut[:, tau] = (support > cut).cpu().numpy()
-            for k0 in range(0, k_count, chunk):
-                c = clouds[k0 : k0 + chunk]
-                dist = torch.cdist(c, target.expand(c.shape[0], -1, -1), compute_mode=EXACT_CDIST)
-                forward = dist.amin(dim=2).square().mean(dim=1)
-                backward = dist.amin(dim=1).square().mean(dim=1)
-                chamfer[k0 : k0 + chunk, tau] = (forward + backward).cpu().numpy()
-        return _assemble(chamfer, overcut, variance, dzs, feats, stops, eta, self.penalties)
+                out.features[:, tau + 1] = f
+                out.commanded_z[:, tau + 1] = next_z
+        return out, start_error

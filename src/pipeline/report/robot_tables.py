@@ -14,13 +14,28 @@ import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-import numpy as np
 import pandas as pd
-from scipy import stats
 
+from pipeline.algorithms.statistics import censored_wilcoxon_p
 from pipeline.report import paper
 from pipeline.report.figures import order_methods
-from pipeline.report.tables import DASH, FAILS, HOLDS, SIGNIFICANCE, UNKNOWN, fmt, fmt_p, fmt_pm, t1_cells
+from pipeline.report.tables import (
+    DASH,
+    FAILS,
+    HOLDS,
+    REACHED_LABEL,
+    SIGNIFICANCE,
+    STEPS_T_LABEL,
+    STEPS_WILCOXON_LABEL,
+    UNKNOWN,
+    fmt,
+    fmt_ci,
+    fmt_p,
+    fmt_pm,
+    mean_cell,
+    reached_cell,
+    t1_cells,
+)
 
 Metrics = Mapping[str, Any]
 PAPER_ORDER = ("Proposed", "Geometric", "Random")
@@ -53,15 +68,6 @@ def methods_of(m: Metrics) -> list[str]:
     return order_methods(k for k, v in m.items() if isinstance(v, dict))
 
 
-def _wilcoxon(a: np.ndarray, b: np.ndarray) -> float | None:
-    """Two-sided Wilcoxon signed-rank p of paired samples; None with under 2 pairs or no difference."""
-    ok = np.isfinite(a) & np.isfinite(b)
-    if ok.sum() < 2 or np.allclose(a[ok], b[ok]):
-        return None
-    p = float(stats.wilcoxon(a[ok], b[ok]).pvalue)
-    return p if math.isfinite(p) else None
-
-
 def steps_per_run(runs: pd.DataFrame, method: str, reference: float) -> pd.Series:
     """Steps each run of ``method`` needs to reach ``reference``: the first ``t`` whose shape error
     is at or below it, T + 1 (T: the table's last step) for a run that never does. Index: run."""
@@ -72,18 +78,33 @@ def steps_per_run(runs: pd.DataFrame, method: str, reference: float) -> pd.Serie
 
 
 def steps_wilcoxon(runs: pd.DataFrame | None, method: str, reference: float | None) -> float | None:
-    """Wilcoxon p of ``method``'s steps to the reference line against Proposed's, paired by run."""
+    """Wilcoxon p of ``method``'s steps to the reference line against Proposed's, paired by run and
+    censored at T + 1 (:func:`pipeline.algorithms.statistics.censored_wilcoxon_p`): for metrics
+    written before they held ``p_value_steps_wilcoxon_vs_proposed``."""
     if runs is None or reference is None or method == LEARNED or not {"t", "run"} <= set(runs):
         return None
     a, b = steps_per_run(runs, method, reference), steps_per_run(runs, LEARNED, reference)
     both = a.index.intersection(b.index)
-    return _wilcoxon(a[both].to_numpy(), b[both].to_numpy()) if len(both) else None
+    return censored_wilcoxon_p(a[both].to_numpy(), b[both].to_numpy()) if len(both) else None
+
+
+def _steps_wilcoxon_p(m: Metrics, runs: pd.DataFrame | None, method: str) -> float | None:
+    """The metrics' censored Wilcoxon p of the steps, else the same test on the runs table."""
+    entry = m.get(method)
+    if isinstance(entry, dict) and "p_value_steps_wilcoxon_vs_proposed" in entry:
+        return _num(entry["p_value_steps_wilcoxon_vs_proposed"])
+    return steps_wilcoxon(runs, method, _num(m.get("reference_line")))
+
+
+def _ci(m: Metrics, method: str, key: str) -> Any:
+    entry = m.get(method)
+    return entry.get(f"{key.removesuffix('_mean')}_ci95") if isinstance(entry, dict) else None
 
 
 def _stops(m: Metrics, runs: pd.DataFrame | None, method: str) -> str:
     mean = _get(m, method, "protective_stops_mean")
     if mean is not None:
-        return fmt(mean)
+        return fmt_ci(mean, None, _ci(m, method, "protective_stops_mean"))
     if runs is None or "protective_stop" not in runs:
         return DASH
     sub = runs[runs["method"] == method]
@@ -97,23 +118,22 @@ def _stops(m: Metrics, runs: pd.DataFrame | None, method: str) -> str:
 
 
 def steps_table(metrics: Mapping[str, Metrics], runs: Mapping[str, pd.DataFrame]) -> pd.DataFrame:
-    """Table II beside ours: steps to the reference line per object and method."""
+    """Table II beside ours: steps to the reference line per object and method, with its interval,
+    the runs that reached the line, the paper's paired t-test and the Wilcoxon test censored at
+    T + 1 (from the runs table where the metrics are older than it)."""
     rows = []
     for obj, m in metrics.items():
         real = paper.REAL_STEPS_TO_REFERENCE.get(obj, {})
-        ref = _num(m.get("reference_line"))
         for method in methods_of(m):
-            reached, n = _get(m, method, "reached_reference"), _get(m, method, "runs")
             rows.append(
                 {
                     "object": obj,
                     "method": method,
-                    "steps to reference": fmt_pm(
-                        _get(m, method, "steps_to_reference_mean"), _get(m, method, "steps_to_reference_std")
-                    ),
-                    "runs reaching it": DASH if reached is None else f"{reached:.0f} / {fmt(n)}",
-                    "p vs Proposed (paired t)": fmt_p(_get(m, method, "p_value_steps_vs_proposed")),
-                    "Wilcoxon p": fmt_p(steps_wilcoxon(runs.get(obj), method, ref)),
+                    "runs": fmt(_get(m, method, "runs")),
+                    "steps to reference": mean_cell(m, method, "steps_to_reference_mean"),
+                    REACHED_LABEL: reached_cell(m, method),
+                    STEPS_T_LABEL: fmt_p(_get(m, method, "p_value_steps_vs_proposed")),
+                    STEPS_WILCOXON_LABEL: fmt_p(_steps_wilcoxon_p(m, runs.get(obj), method)),
                     "paper (Table II, real robot)": real[method].text() if method in real else DASH,
                 }
             )
@@ -169,12 +189,14 @@ def final_table(metrics: Mapping[str, Metrics], runs: Mapping[str, pd.DataFrame]
                     "object": obj,
                     "method": method,
                     "runs": fmt(_get(m, method, "runs")),
-                    "final shape error [mm²]": fmt_pm(
-                        _get(m, method, "final_shape_error_mean"), _get(m, method, "final_shape_error_std")
-                    ),
+                    "final shape error [mm²]": mean_cell(m, method, "final_shape_error_mean"),
                     "p vs Proposed (paired t)": fmt_p(_get(m, method, "p_value_vs_proposed")),
                     "Wilcoxon p": fmt_p(_get(m, method, "p_value_wilcoxon_vs_proposed")),
-                    "true final error (cell) [mm²]": fmt(_get(m, method, "true_final_shape_error_mean")),
+                    "true final error (cell) [mm²]": fmt_ci(
+                        _get(m, method, "true_final_shape_error_mean"),
+                        None,
+                        _ci(m, method, "true_final_shape_error_mean"),
+                    ),
                     "protective stops per run": _stops(m, runs.get(obj), method),
                     "training steps": fmt(_get(m, method, "data_steps")),
                     "real robot (project page)": reading.text() if reading else DASH,

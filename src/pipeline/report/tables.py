@@ -1,9 +1,10 @@
 """The report's tables: pure functions from loaded metrics to pandas DataFrames of text.
 
-Every table holds formatted strings (``1.234 ± 0.056``, ``0.012 *``, ``—`` for a missing
-value), so the HTML and the Markdown show the same thing. :func:`paper_comparison` states,
-for each ordering the paper reports, whether it holds in our run, our numbers beside the
-paper's. :func:`to_html` and :func:`to_markdown` turn any of them into markup.
+Every table holds formatted strings (``1.234 ± 0.056 [1.19, 1.28]``: mean ± std [95 % bootstrap
+interval of the mean], ``0.012 *``, ``—`` for a missing value), so the HTML and the Markdown show
+the same thing; a metrics file written before the intervals shows its means without them.
+:func:`paper_comparison` states, for each ordering the paper reports, whether it holds in our
+run, our numbers beside the paper's. :func:`to_html` and :func:`to_markdown` turn any of them into markup.
 """
 
 from __future__ import annotations
@@ -25,6 +26,19 @@ UNKNOWN = "not evaluable"
 DASH = "—"
 SIGNIFICANCE = 0.05
 """Paired t-tests are starred below this p-value, as the paper's tables are."""
+
+STEPS_T_LABEL = "paired t (paper)"
+"""Column of the paper's paired t-test on the steps to the reference line (T + 1 taken as observed)."""
+STEPS_WILCOXON_LABEL = "Wilcoxon, censored at T+1"
+"""Column of the censoring-aware test of the steps (``p_value_steps_wilcoxon_vs_proposed``)."""
+REACHED_LABEL = "runs reaching it"
+"""Column of how many runs reached the reference line, ``k / n``."""
+DEFAULT_PAIRING = (
+    "paired by run: run r of every method meets the same simulator-noise seed and starts from the "
+    "same initial shape; the methods' models (and so their plans) differ, so a pair shares its "
+    "noise, not its cuts"
+)
+"""What "paired" means, for a metrics file written before it recorded ``pairing``."""
 
 Metrics = Mapping[str, Any]
 """One ``reports/metrics/<obj>.json``: method name -> dict of numbers, plus ``reference_line``."""
@@ -58,6 +72,29 @@ def fmt_pm(mean: Any, std: Any, digits: int = 3) -> str:
     return fmt(mean, digits) if _num(std) is None else f"{fmt(mean, digits)} ± {fmt(std, 2)}"
 
 
+def _interval(ci: Any) -> tuple[float, float] | None:
+    """``(lo, hi)`` of a ``[lo, hi]`` metrics value; None when it is missing or not two numbers."""
+    if not isinstance(ci, (list, tuple)) or len(ci) != 2:
+        return None
+    lo, hi = _num(ci[0]), _num(ci[1])
+    return None if lo is None or hi is None else (lo, hi)
+
+
+def fmt_ci(mean: Any, std: Any, ci: Any, digits: int = 3) -> str:
+    """``mean ± std [lo, hi]``: :func:`fmt_pm` and the 95 % interval ``ci`` (``[lo, hi]``) after it;
+    without an interval (older metrics, under 2 runs) :func:`fmt_pm` alone."""
+    return fmt_ci_suffix(fmt_pm(mean, std, digits), ci, digits)
+
+
+def fmt_ci_suffix(text: str, ci: Any, digits: int = 3) -> str:
+    """``text [lo, hi]``: a formatted mean with the interval ``ci`` after it (``text`` alone
+    without an interval, or when ``text`` is ``—``)."""
+    bounds = _interval(ci)
+    if text == DASH or bounds is None:
+        return text
+    return f"{text} [{fmt(bounds[0], digits)}, {fmt(bounds[1], digits)}]"
+
+
 def fmt_p(p: Any) -> str:
     """A p-value, starred below :data:`SIGNIFICANCE`; ``—`` when there is none."""
     v = _num(p)
@@ -75,6 +112,83 @@ def methods_of(metrics: Metrics) -> list[str]:
 def _get(metrics: Metrics, method: str, key: str) -> float | None:
     entry = metrics.get(method)
     return _num(entry.get(key)) if isinstance(entry, dict) else None
+
+
+def _ci_of(metrics: Metrics, method: str, key: str) -> tuple[float, float] | None:
+    """The interval of a mean's key (``final_shape_error_mean`` -> ``final_shape_error_ci95``)."""
+    entry = metrics.get(method)
+    if not isinstance(entry, dict):
+        return None
+    return _interval(entry.get(f"{key.removesuffix('_mean')}_ci95"))
+
+
+def mean_cell(metrics: Metrics, method: str, key: str, digits: int = 3) -> str:
+    """A method's mean of ``key`` (``<x>_mean``) as ``mean ± std [lo, hi]``, from ``<x>_std`` and
+    ``<x>_ci95`` where the metrics have them."""
+    std_key = f"{key.removesuffix('_mean')}_std"
+    return fmt_ci(
+        _get(metrics, method, key), _get(metrics, method, std_key), _ci_of(metrics, method, key), digits
+    )
+
+
+def _percent_cell(metrics: Metrics, method: str, key: str) -> str:
+    """A share (0..1) and its interval in per cent: ``12.5 [8.3, 17]``."""
+    value, ci = _get(metrics, method, key), _ci_of(metrics, method, key)
+    scaled = None if ci is None else (100.0 * ci[0], 100.0 * ci[1])
+    return fmt_ci(None if value is None else 100.0 * value, None, scaled)
+
+
+def runs_caption(metrics: Mapping[str, Metrics]) -> str:
+    """How many runs per method each object's numbers rest on, for a caption: ``Runs per method: 6
+    on A, B and C`` (``30 on A; 6 on B and C``; per method where an object's methods differ)."""
+    groups: dict[str, list[str]] = {}
+    for obj, m in metrics.items():
+        counts = {meth: _get(m, meth, "runs") for meth in methods_of(m)}
+        known = {k: v for k, v in counts.items() if v is not None}
+        if not known:
+            continue
+        values = set(known.values())
+        text = (
+            fmt(values.pop())
+            if len(values) == 1
+            else ", ".join(f"{meth} {fmt(v)}" for meth, v in known.items())
+        )
+        groups.setdefault(text, []).append(str(obj))
+    if not groups:
+        return "Runs per method: not recorded."
+    parts = [f"{text} on {_and(objs)}" for text, objs in groups.items()]
+    return "Runs per method: " + "; ".join(parts) + "."
+
+
+def _and(items: Sequence[str]) -> str:
+    return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
+
+
+def pairing_note(metrics: Mapping[str, Metrics]) -> str:
+    """What the tables' paired tests pair and how the steps and intervals are computed, from the
+    metrics (object -> metrics file); older files without ``pairing`` get :data:`DEFAULT_PAIRING`."""
+    pairing = next(
+        (str(m["pairing"]) for m in metrics.values() if isinstance(m.get("pairing"), str)), DEFAULT_PAIRING
+    )
+    resamples = next(
+        (_num(m.get("ci_resamples")) for m in metrics.values() if _num(m.get("ci_resamples")) is not None),
+        None,
+    )
+    seed = next(
+        (_num(m.get("ci_seed")) for m in metrics.values() if _num(m.get("ci_seed")) is not None), None
+    )
+    how = "" if resamples is None else f", {resamples:.0f} resamples"
+    how += "" if seed is None else f", seed {seed:.0f}"
+    return (
+        f"Paired tests compare each method with Proposed, {pairing}. Steps to the reference line are "
+        "censored: a run that never reaches the line within T steps counts as T + 1. The column "
+        f"'{STEPS_T_LABEL}' is the paper's paired t-test on those numbers, T + 1 taken as observed; "
+        f"'{STEPS_WILCOXON_LABEL}' is a Wilcoxon signed-rank test of the same pairs, valid on the "
+        "censored values because T + 1 exceeds every observed number of steps (two censored runs tie, "
+        "zero differences split their ranks between the signs); "
+        f"'{REACHED_LABEL}' counts the runs that reached the line. Brackets hold the 95 % "
+        f"percentile-bootstrap interval of the mean over the runs{how}. {runs_caption(metrics)}"
+    )
 
 
 # --- the result tables ----------------------------------------------------------------------
@@ -112,6 +226,15 @@ def _run_counts(runs: pd.DataFrame | None, method: str, column: str) -> str:
         return DASH
     per_run = sub.groupby("run")[column].sum() if "run" in sub else sub[column]
     return fmt_pm(per_run.mean(), per_run.std(ddof=1) if len(per_run) > 1 else None, 2)
+
+
+def _stops_cell(m: Metrics, runs: pd.DataFrame | None, method: str) -> str:
+    """Protective stops per run: mean ± std counted from the runs table (else the metrics'
+    ``protective_stops_mean``), with the metrics' interval ``protective_stops_ci95`` where they have it."""
+    text = _run_counts(runs, method, "protective_stop")
+    if text == DASH:
+        text = fmt(_get(m, method, "protective_stops_mean"), 2)
+    return fmt_ci_suffix(text, _ci_of(m, method, "protective_stops_mean"), 2)
 
 
 def overcut_tolerance(m: Metrics, params: Mapping[str, Any] | None = None) -> float:
@@ -205,12 +328,10 @@ def final_error_table(
                     "object": obj,
                     "method": method,
                     "runs": fmt(_get(m, method, "runs")),
-                    "final shape error [mm²]": fmt_pm(
-                        _get(m, method, "final_shape_error_mean"), _get(m, method, "final_shape_error_std")
-                    ),
+                    "final shape error [mm²]": mean_cell(m, method, "final_shape_error_mean"),
                     "p vs Proposed (paired)": fmt_p(_get(m, method, "p_value_vs_proposed")),
                     "Wilcoxon p": fmt_p(_get(m, method, "p_value_wilcoxon_vs_proposed")),
-                    "protective stops per run": _run_counts(runs.get(obj), method, "protective_stop"),
+                    "protective stops per run": _stops_cell(m, runs.get(obj), method),
                     **overcut_cells(m, runs.get(obj), method, tolerance),
                     "training steps": fmt(_get(m, method, "data_steps")),
                     "paper (sim, plot)": reading.text() if reading else (note or DASH),
@@ -242,7 +363,10 @@ def lines_table(metrics: Mapping[str, Metrics]) -> pd.DataFrame:
 
 
 def steps_table(metrics: Mapping[str, Metrics]) -> pd.DataFrame:
-    """Steps to the reference line per object and method, paired t-test against Proposed."""
+    """Steps to the reference line per object and method: the mean (T + 1 for a run that never
+    reaches the line) with its interval, how many runs reached it, and two paired tests against
+    Proposed: the paper's paired t-test and a Wilcoxon signed-rank test of the steps censored at
+    T + 1 (:func:`pairing_note` says what they pair)."""
     rows = []
     for obj, m in metrics.items():
         real = paper.REAL_STEPS_TO_REFERENCE.get(obj, {})
@@ -252,18 +376,50 @@ def steps_table(metrics: Mapping[str, Metrics]) -> pd.DataFrame:
             paper_text = f"{reading.text()} (real robot)" if reading else DASH
             if method == "Proposed-GT" and readout is not None and readout.gt_steps_to_reference is not None:
                 paper_text = f"{readout.gt_steps_to_reference.text()} (sim, plot)"
-            reached = _get(m, method, "reached_reference")
-            runs = _get(m, method, "runs")
             rows.append(
                 {
                     "object": obj,
                     "method": method,
-                    "steps to reference": fmt_pm(
-                        _get(m, method, "steps_to_reference_mean"), _get(m, method, "steps_to_reference_std")
-                    ),
-                    "runs reaching it": DASH if reached is None else f"{reached:.0f} / {fmt(runs)}",
-                    "p vs Proposed (paired)": fmt_p(_get(m, method, "p_value_steps_vs_proposed")),
+                    "runs": fmt(_get(m, method, "runs")),
+                    "steps to reference": mean_cell(m, method, "steps_to_reference_mean"),
+                    REACHED_LABEL: reached_cell(m, method),
+                    STEPS_T_LABEL: fmt_p(_get(m, method, "p_value_steps_vs_proposed")),
+                    STEPS_WILCOXON_LABEL: fmt_p(_get(m, method, "p_value_steps_wilcoxon_vs_proposed")),
                     "paper": paper_text,
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+def reached_cell(m: Metrics, method: str) -> str:
+    """``k / n``: how many of a method's runs reached the reference line."""
+    reached = _get(m, method, "reached_reference")
+    return DASH if reached is None else f"{reached:.0f} / {fmt(_get(m, method, 'runs'))}"
+
+
+def idle_table(metrics: Mapping[str, Metrics]) -> pd.DataFrame:
+    """Idle steps per object and method, in per cent with their intervals: the share of steps whose
+    commanded plane removes nothing (not counting the steps the planner declared the part
+    finished), overall and over the first 10 steps; the share of the planner's candidates whose
+    first plane touches nothing (— for Random, which has none, and for older metrics); finished
+    steps per run."""
+    rows = []
+    for obj, m in metrics.items():
+        for method in methods_of(m):
+            rows.append(
+                {
+                    "object": obj,
+                    "method": method,
+                    "runs": fmt(_get(m, method, "runs")),
+                    "idle steps [%]": _percent_cell(m, method, "idle_fraction"),
+                    "idle steps, t ≤ 10 [%]": _percent_cell(m, method, "idle_fraction_first10"),
+                    "candidates touching nothing [%]": _percent_cell(m, method, "idle_candidate_fraction"),
+                    "finished steps per run": fmt_ci(
+                        _get(m, method, "finished_steps_mean"),
+                        None,
+                        _ci_of(m, method, "finished_steps_mean"),
+                        2,
+                    ),
                 }
             )
     return pd.DataFrame(rows)
@@ -273,14 +429,9 @@ def t1_cells(m: Metrics, method: str) -> dict[str, str]:
     """One method's t = 1 columns: runs, prediction error rate and |dz| with their paired p."""
     return {
         "runs": fmt(_get(m, method, "runs")),
-        "prediction error rate [%]": fmt_pm(
-            _get(m, method, "t1_prediction_error_rate_pct_mean"),
-            _get(m, method, "t1_prediction_error_rate_pct_std"),
-        ),
+        "prediction error rate [%]": mean_cell(m, method, "t1_prediction_error_rate_pct_mean"),
         "p (rate)": fmt_p(_get(m, method, "p_value_t1_rate_vs_proposed")),
-        "deviation |dz| [mm]": fmt_pm(
-            _get(m, method, "t1_deviation_mm_mean"), _get(m, method, "t1_deviation_mm_std")
-        ),
+        "deviation |dz| [mm]": mean_cell(m, method, "t1_deviation_mm_mean"),
         "p (deviation)": fmt_p(_get(m, method, "p_value_t1_deviation_vs_proposed")),
     }
 

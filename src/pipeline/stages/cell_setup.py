@@ -160,6 +160,7 @@ def cell_planner(
     from pipeline.planning.optimizers import make_optimizer
     from pipeline.planning.rollout import RolloutEvaluator
     from pipeline.sim.scanner import visible_cloud
+    from pipeline.stages.shared import planner_options
 
     try:
         visible = visible_cloud(meshes.target, scanner, n_points)
@@ -173,15 +174,17 @@ def cell_planner(
         visible,
         mpc_cfg.overcut_penalty,
         mpc_cfg.backend,
-        stop_penalty=mpc_cfg.stop_penalty,
+        stop_price=mpc_cfg.stop_price,
         overcut_target=obj.target,
     )
     optimizer = make_optimizer(
         mpc_cfg.optimizer, mpc_cfg.n_samples, mpc_cfg.cem_iterations, mpc_cfg.cem_elite_frac
     )
+    # A cell's session runs its T steps: `grind plan` reports a finished part itself.
     mpc = MPC(
-        evaluator, optimizer, obj.lower, obj.upper, mpc_cfg.horizon, alpha, beta, targets.reference_error
-    )
+        evaluator, optimizer, obj.lower, obj.upper, mpc_cfg.horizon, alpha, beta, targets.reference_error,
+        **planner_options(mpc_cfg, finish=False),
+    )  # fmt: skip
     return mpc, targets
 
 

@@ -1,7 +1,7 @@
 """``grind evaluate``: every method on the training object from the same initial shape.
 
-Proposed uses the last two episodes' CSDM of each seed (6 runs); Random, Geometric and
-Proposed-GT run 6 times too; run r of every method meets the same simulator noise. Writes
+Proposed and Proposed-paper (the paper's planner and cost, beside our additions) use the last
+two episodes' CSDM of each seed (6 runs); Random, Geometric and Proposed-GT run 6 times too; run r of every method meets the same simulator noise. Writes
 ``reports/metrics/<object>.json`` (``dvc metrics show``), the mean/std curves as CSV
 (``dvc plots show``) and every step of every run as parquet (for the report). Each (method,
 run) is one MLflow run, open while its episode runs, its shape error logged step by step.
@@ -178,11 +178,12 @@ def build_policies(
             policies[m] = [MPCPolicy(m, own, ZeroDeviation())] * runs
         elif m == "Proposed-GT":
             policies[m] = [MPCPolicy(m, own, TrueDeviation(sim_cfg))] * runs
-        elif m == "Proposed":
+        elif m in ("Proposed", "Proposed-paper"):
             if len(csdms) != runs:
-                raise InputError(f"Proposed needs {runs} CSDMs, found {len(csdms)}")
+                raise InputError(f"{m} needs {runs} CSDMs, found {len(csdms)}")
+            paper = m == "Proposed-paper"
             policies[m] = [
-                MPCPolicy(m, make_mpc(mpc_cfg, obj, alpha, c.reference_error, evaluator), c.model)
+                MPCPolicy(m, make_mpc(mpc_cfg, obj, alpha, c.reference_error, evaluator, paper), c.model)
                 for c in csdms
             ]
     return policies
@@ -244,7 +245,8 @@ def evaluate_object(
                     log("protective_stops", float(e.steps["protective_stop"].sum()), 0)
                 episodes[method].append(e)
                 done += steps
-    data_steps = {"Proposed": max((c.data_steps for c in csdms), default=0)}
+    learned = max((c.data_steps for c in csdms), default=0)
+    data_steps = {"Proposed": learned, "Proposed-paper": learned}
     metrics, curves, table = summarize(
         episodes, margin, data_steps, overcut_tolerance_mm=overcut_tolerance_mm
     )
@@ -347,7 +349,7 @@ def command(
     headline_dir: Path | None = typer.Option(None, help="Headline metrics, one JSON per method (for DVC)."),
     timing: Path | None = typer.Option(None, help=TIMING_HELP),
 ) -> None:
-    """Compare Random, Geometric, Proposed and Proposed-GT on the training object."""
+    """Compare Random, Geometric, Proposed, Proposed-paper and Proposed-GT on the training object."""
     from pipeline.sim.resistance import ResistanceModel
 
     started = time.perf_counter()
@@ -357,7 +359,8 @@ def command(
     sim_cfg = load_section(params, "sim", ResistanceModel)
     obj = load_prepared(clouds_dir, cfg.object)
     per_seed = max(1, cfg.runs // len(mbrl_cfg.seeds))
-    csdms = load_trained(models_dir, mbrl_cfg.seeds, cfg.alpha, per_seed) if "Proposed" in cfg.methods else []
+    learned = {"Proposed", "Proposed-paper"} & set(cfg.methods)
+    csdms = load_trained(models_dir, mbrl_cfg.seeds, cfg.alpha, per_seed) if learned else []
     config = {
         "evaluate": as_dict(cfg),
         "mpc": as_dict(mpc_cfg),

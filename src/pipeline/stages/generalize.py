@@ -1,7 +1,7 @@
 """``grind generalize``: the CSDM learned on the training object, used unchanged on others.
 
-Proposed uses the final-episode CSDM of each seed, twice each (6 runs); Random, Geometric
-and Proposed-GT run beside it, T steps, with the same curves, reference line, steps to
+Proposed and Proposed-paper use the final-episode CSDM of each seed, twice each (6 runs);
+Random, Geometric and Proposed-GT run beside them, T steps, with the same curves, reference line, steps to
 reference and paired t-tests as ``evaluate``. Writes ``<metrics-dir>/<object>.json`` with the
 keys of ``A.json``, ``<curves-dir>/<object>.csv`` and ``<runs-dir>/<object>.parquet``.
 """
@@ -98,7 +98,7 @@ def command(
     objects = [load_prepared(clouds_dir, name) for name in (object_names or cfg.objects)]
     runs = cfg.runs_per_model * len(mbrl_cfg.seeds)
     csdms = []
-    if "Proposed" in cfg.methods:
+    if {"Proposed", "Proposed-paper"} & set(cfg.methods):
         finals = load_trained(models_dir, mbrl_cfg.seeds, cfg.alpha, 1)
         csdms = [c for c in finals for _ in range(cfg.runs_per_model)]
     config = {

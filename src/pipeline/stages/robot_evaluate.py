@@ -15,6 +15,8 @@ MLflow run, open while its session is ground, recorded and ingested.
 
 from __future__ import annotations
 
+import copy
+
 import json
 import time
 from pathlib import Path
@@ -64,22 +66,31 @@ def robot_metrics(
     margin: float,
     data_steps: dict[str, int],
     overcut_tolerance_mm: float = OVERCUT_TOLERANCE_MM,
+    seed: int = 0,
 ) -> dict[str, Any]:
     """:func:`pipeline.algorithms.evaluation.summarize` with the reference line above Proposed,
-    plus the stops and the cell's truth per method."""
-    from pipeline.algorithms.evaluation import summarize
+    plus the cell's truth per method (``true_final_shape_error_mean`` with its bootstrap ``_ci95``;
+    ``seed`` seeds every interval, as in ``summarize``, which counts the protective stops)."""
+    from pipeline.algorithms.evaluation import ci_key, summarize
+    from pipeline.algorithms.statistics import bootstrap_ci, ci_rng
 
     proposed = np.array([e.errors[-1] for e in episodes["Proposed"]])
     reference = (1.0 + margin) * float(proposed.mean())
     metrics, curves, table = summarize(
-        episodes, margin, data_steps, reference, overcut_tolerance_mm=overcut_tolerance_mm
+        episodes, margin, data_steps, reference, overcut_tolerance_mm=overcut_tolerance_mm, seed=seed
     )
+    key = "true_final_shape_error_mean"
     for m, eps in episodes.items():
-        metrics[m]["protective_stops_mean"] = float(np.mean([e.steps["protective_stop"].sum() for e in eps]))
-        metrics[m]["true_final_shape_error_mean"] = float(
-            np.mean([e.steps["true_shape_error"].iloc[-1] for e in eps])
-        )
+        truth = np.array([e.steps["true_shape_error"].iloc[-1] for e in eps], dtype=np.float64)
+        ci = bootstrap_ci(truth, ci_rng(seed, m, key))
+        metrics[m][key] = float(truth.mean())
+        metrics[m][ci_key(key)] = None if ci is None else list(ci)
     metrics["reference_method"] = "Proposed"
+    metrics["pairing"] = (
+        "paired by run: run r of every method meets the same cell-noise seed and starts from a fresh "
+        "workpiece of the same shape; the methods' models (and so their plans) differ, so a pair shares "
+        "its noise, not its cuts"
+    )
     return {"metrics": metrics, "curves": curves, "table": table}
 
 
@@ -107,7 +118,6 @@ def command(
     from pipeline.algorithms.cell_lab import episode_from_session
     from pipeline.algorithms.policies import MPCPolicy, Policy, RandomPolicy
     from pipeline.models.deviation import ZeroDeviation
-    from pipeline.planning.mpc import MPC
 
     started = time.perf_counter()
     cfg = load_section(params, "robot", RobotConfig)
@@ -126,8 +136,8 @@ def command(
             reference = json.loads(
                 (models_dir / robot_tag(INPUT_SET_OF[m], cfg.seeds[0]) / "registered.json").read_text()
             )
-            own = MPC(mpc.evaluator, mpc.optimizer, mpc.lower, mpc.upper, mpc.horizon, mpc.alpha, mpc.beta,
-                      float(reference["reference_error"]))  # fmt: skip
+            own = copy.copy(mpc)  # the same planner, eta's reference from the CSDM's shape
+            own.reference_error = float(reference["reference_error"])
             policies[m] = [MPCPolicy(m, own, c) for c, _ in csdms]
             data_steps[m] = max(n for _, n in csdms)
     config = {"robot": as_dict(cfg), "cell_planning": as_dict(setup.planning), "mpc": as_dict(setup.mpc_cfg)}
@@ -157,7 +167,7 @@ def command(
                     tracking.log_curve("shape_error", episode.errors)
                 done += steps
                 episodes[m].append(episode)
-    out = robot_metrics(episodes, cfg.reference_margin, data_steps, cfg.overcut_tolerance_mm)
+    out = robot_metrics(episodes, cfg.reference_margin, data_steps, cfg.overcut_tolerance_mm, cfg.seed)
     metrics = out["metrics"]
     metrics.update(object=object_name, initial_shape_error=float(episodes[cfg.methods[0]][0].errors[0]),
                    elapsed_s=round(time.perf_counter() - started, 1))  # fmt: skip

@@ -33,35 +33,76 @@ class MPCConfig:
     """params.yaml section ``mpc``."""
 
     optimizer: str = "random_shooting"
-    """``random_shooting`` (the paper) or ``cem``."""
+    """``random_shooting`` (the paper), ``cem``, ``icem`` or ``mppi``."""
     n_samples: int = 1000
     """K: candidate sequences per planning step."""
     horizon: int = 5
     """H: planning horizon."""
     overcut_penalty: float = 1000.0
     """Cost of a step whose predicted plane cuts the target."""
-    stop_penalty: float = 1000.0
-    """Cost of a step per unit of predicted protective-stop probability (ours; 0 turns it off)."""
+    stop_price: float = 1.0
+    """Safety price of one protective stop, in units of the shape error (mm^2; ours). A rollout
+    step costs ``P(stop)`` x (the stopped outcome's shape error + this) + ``(1 - P)`` x the cut's."""
+    depth_sampling: str = "surface"
+    """``fixed``: a candidate's third component is z, drawn from the object's z range (the
+    paper); ``surface`` (ours): it is the depth below the current or predicted shape's highest
+    point along the plane normal, drawn from ``depth_range_mm``, so every plane touches material."""
+    depth_range_mm: tuple[float, float] = (0.05, 8.0)
+    """``surface`` only: the range of the sampled depth below the shape's highest point, mm."""
+    finish_improvement_mm2: float = 0.002
+    """The part is finished when no candidate lowers the predicted shape error by more (mm^2)."""
     beta: float = 0.0
     """Variance reduction factor of eta (paper, eq. 7)."""
     cem_iterations: int = 4
     """CEM: populations per planning step."""
     cem_elite_frac: float = 0.1
     """CEM: fraction of each population kept as elites."""
+    icem_iterations: int = 4
+    """iCEM: populations per planning step (sizes shrinking by ``icem_decay``, summing to K)."""
+    icem_elite_frac: float = 0.1
+    """iCEM: elites as a fraction of the first population."""
+    icem_keep_elites_frac: float = 0.3
+    """iCEM: fraction of the elites carried to the next iteration and, shifted, to the next step."""
+    icem_noise_beta: float = 2.0
+    """iCEM: colour of the sampling noise along the horizon, power ~ 1 / f^beta (0 white, 2 red)."""
+    icem_decay: float = 1.25
+    """iCEM: population decay gamma, population i ~ gamma^-i."""
+    mppi_iterations: int = 2
+    """MPPI: weighted-mean updates per planning step (K - 1 candidates split over them)."""
+    mppi_temperature: float = 1.0
+    """MPPI: lambda in units of the population's cost spread (10th percentile above the minimum)."""
+    mppi_noise_std_frac: float = 0.25
+    """MPPI: std of the Gaussian perturbations as a fraction of the bounds' width."""
     backend: str = "auto"
     """Cost implementation: ``auto``, ``fast`` (compiled CPU) or ``torch`` (brute force, GPU)."""
 
     def validate(self) -> None:
-        if self.optimizer not in ("random_shooting", "cem"):
-            raise ValueError(f"mpc.optimizer must be random_shooting or cem, got {self.optimizer!r}")
+        if self.optimizer not in ("random_shooting", "cem", "icem", "mppi"):
+            raise ValueError(
+                f"mpc.optimizer must be random_shooting, cem, icem or mppi, got {self.optimizer!r}"
+            )
         if self.backend not in ("auto", "fast", "torch"):
             raise ValueError(f"mpc.backend must be auto, fast or torch, got {self.backend!r}")
         check_range("mpc.n_samples", self.n_samples, 2, 1_000_000)
         check_range("mpc.horizon", self.horizon, 1, 100)
         check_range("mpc.overcut_penalty", self.overcut_penalty, 0.0)
-        check_range("mpc.stop_penalty", self.stop_penalty, 0.0)
+        check_range("mpc.stop_price", self.stop_price, 0.0)
+        if self.depth_sampling not in ("fixed", "surface"):
+            raise ValueError(f"mpc.depth_sampling must be fixed or surface, got {self.depth_sampling!r}")
+        lo, hi = self.depth_range_mm
+        check_range("mpc.depth_range_mm[0]", lo, 0.0)
+        check_range("mpc.depth_range_mm[1]", hi, lo + 1e-6)
+        check_range("mpc.finish_improvement_mm2", self.finish_improvement_mm2, 0.0)
         check_range("mpc.cem_iterations", self.cem_iterations, 1, 100)
         check_range("mpc.cem_elite_frac", self.cem_elite_frac, 1e-6, 1.0)
+        check_range("mpc.icem_iterations", self.icem_iterations, 1, 100)
+        check_range("mpc.icem_elite_frac", self.icem_elite_frac, 1e-6, 1.0)
+        check_range("mpc.icem_keep_elites_frac", self.icem_keep_elites_frac, 0.0, 1.0)
+        check_range("mpc.icem_noise_beta", self.icem_noise_beta, 0.0, 10.0)
+        check_range("mpc.icem_decay", self.icem_decay, 1.0, 10.0)
+        check_range("mpc.mppi_iterations", self.mppi_iterations, 1, 100)
+        check_range("mpc.mppi_temperature", self.mppi_temperature, 1e-6, 1e6)
+        check_range("mpc.mppi_noise_std_frac", self.mppi_noise_std_frac, 1e-6, 10.0)
 
 
 def _default_stop_c() -> float:
@@ -143,7 +184,21 @@ def make_evaluator(cfg: MPCConfig, obj: PreparedObject) -> RolloutEvaluator:
     """The cost of the MPC for an object's target."""
     from pipeline.planning.rollout import RolloutEvaluator
 
-    return RolloutEvaluator(obj.target, cfg.overcut_penalty, cfg.backend, stop_penalty=cfg.stop_penalty)
+    return RolloutEvaluator(obj.target, cfg.overcut_penalty, cfg.backend, stop_price=cfg.stop_price)
+
+
+def planner_options(cfg: MPCConfig, paper: bool = False, finish: bool = True) -> dict[str, Any]:
+    """The MPC's keyword options from the ``mpc`` section; ``paper``: the paper's planner and
+    cost exactly (z from the fixed range, no stop term, never finished), whatever the section
+    says; ``finish=False``: never call a part finished (a cell's session runs its T steps)."""
+    if paper:
+        return {"depth_sampling": "fixed", "price_stops": False, "finish_improvement": None}
+    return {
+        "depth_sampling": cfg.depth_sampling,
+        "depth_range": tuple(cfg.depth_range_mm),
+        "price_stops": True,
+        "finish_improvement": cfg.finish_improvement_mm2 if finish else None,
+    }
 
 
 def make_mpc(
@@ -152,14 +207,25 @@ def make_mpc(
     alpha: float,
     reference_error: float,
     evaluator: RolloutEvaluator | None = None,
+    paper: bool = False,
 ) -> MPC:
-    """The MPC for an object; ``reference_error`` is d_CD(s_L_init, s_L_target) of the CSDM's shape."""
+    """The MPC for an object; ``reference_error`` is d_CD(s_L_init, s_L_target) of the CSDM's
+    shape; ``paper``: the paper's planner and cost (:func:`planner_options`)."""
     from pipeline.planning.mpc import MPC
     from pipeline.planning.optimizers import make_optimizer
 
-    optimizer = make_optimizer(cfg.optimizer, cfg.n_samples, cfg.cem_iterations, cfg.cem_elite_frac)
+    optimizer = make_optimizer(
+        cfg.optimizer, cfg.n_samples, cfg.cem_iterations, cfg.cem_elite_frac,
+        icem_iterations=cfg.icem_iterations, icem_elite_frac=cfg.icem_elite_frac,
+        icem_keep_elites_frac=cfg.icem_keep_elites_frac, icem_noise_beta=cfg.icem_noise_beta,
+        icem_decay=cfg.icem_decay, mppi_iterations=cfg.mppi_iterations,
+        mppi_temperature=cfg.mppi_temperature, mppi_noise_std_frac=cfg.mppi_noise_std_frac,
+    )  # fmt: skip
     ev = evaluator or make_evaluator(cfg, obj)
-    return MPC(ev, optimizer, obj.lower, obj.upper, cfg.horizon, alpha, cfg.beta, reference_error)
+    return MPC(
+        ev, optimizer, obj.lower, obj.upper, cfg.horizon, alpha, cfg.beta, reference_error,
+        **planner_options(cfg, paper),
+    )  # fmt: skip
 
 
 def generators(seed: int | tuple[int, ...] | list[int], n: int) -> list[np.random.Generator]:

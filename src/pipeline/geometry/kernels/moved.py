@@ -25,6 +25,34 @@ def box_support(nx: float, ny: float, nz: float, lo: FloatArray, hi: FloatArray,
     return sx + sy + sz
 
 
+@nb.njit(**NO_RC)
+def cloud_support(
+    nx: float,
+    ny: float,
+    nz: float,
+    state: FloatArray,
+    slot: IntArray,
+    rows: FloatArray,
+    m: int,
+    block_start: IntArray,
+    block_lo: FloatArray,
+    block_hi: FloatArray,
+) -> float:
+    """``max n.p`` over the cloud made of the moved points ``rows[:m]`` and the points of
+    ``state`` whose ``slot`` is -1 (the highest point along ``n``). A state block whose box
+    support is at most the best so far holds no higher point and is skipped."""
+    best = -np.inf
+    for p in range(m):
+        best = max(best, nx * rows[p, 0] + ny * rows[p, 1] + nz * rows[p, 2])
+    for b in range(block_start.shape[0] - 1):
+        if box_support(nx, ny, nz, block_lo, block_hi, b) <= best:
+            continue
+        for i in range(block_start[b], block_start[b + 1]):
+            if slot[i] < 0:
+                best = max(best, nx * state[i, 0] + ny * state[i, 1] + nz * state[i, 2])
+    return best
+
+
 MOVED_DIMS = 32
 """Cells per axis, at most, of the grid of the points one plane moved (see
 :func:`grid_moved`)."""

@@ -21,7 +21,14 @@ from pipeline.geometry.kernels.common import (
 )
 from pipeline.geometry.kernels.grid import fill_grid, nearest, nearest_lifted
 from pipeline.geometry.kernels.lists import nearest_listed
-from pipeline.geometry.kernels.moved import MOVED_DIMS, box_support, features_of, grid_moved, nearest_moved
+from pipeline.geometry.kernels.moved import (
+    MOVED_DIMS,
+    box_support,
+    cloud_support,
+    features_of,
+    grid_moved,
+    nearest_moved,
+)
 from pipeline.types import BoolArray, FloatArray, IntArray
 
 
@@ -96,10 +103,12 @@ def _rollout_worker(
     offsets: FloatArray,
     next_frames: FloatArray,
     next_offsets: FloatArray,
+    next_depth: bool,
     tol: float,
     chamfer: FloatArray,
     overcut: FloatArray,
     features: FloatArray,
+    next_z: FloatArray,
     sc: _Scratch,
 ) -> None:
     """Chunks of candidates of :func:`rollout_step`, claimed from ``next_chunk`` until none is
@@ -338,6 +347,12 @@ def _rollout_worker(
 
             if with_next:
                 frame, z_next, out = next_frames[k], next_offsets[k], features[k]
+                if next_depth:  # a depth below the cut cloud's highest point along the normal
+                    top = cloud_support(
+                        frame[2, 0], frame[2, 1], frame[2, 2], s_pts, slot, rows, m, s_start, s_lo, s_hi
+                    )
+                    z_next = top - z_next
+                next_z[k] = z_next
                 features_of(frame, z_next, tol, s_pts, slot, rows, m, s_start, s_lo, s_hi, out)
 
             # Gather the changes back and restore the scratch.
@@ -364,7 +379,8 @@ def rollout_step(
     next_offsets: FloatArray,
     tol: float,
     workers: int,
-) -> tuple[FloatArray, FloatArray, FloatArray]:
+    next_depth: bool = False,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """One CSAM step of K candidates: cut, score, and the features of the next plane.
 
     Parameters
@@ -377,6 +393,8 @@ def rollout_step(
     next_frames : (K, 3, 3) float, or (0, 3, 3) at the last step
         Rows ``e1, e2, n`` of the next commanded planes.
     next_offsets : (K,) or (0,) float
+        The next commanded planes' offsets z or, with ``next_depth``, their depths below the
+        cut cloud's highest point along their normals (``z = max n.p - depth``).
     tol : float
         :func:`tolerance` of every coordinate and offset involved.
     workers : int
@@ -390,11 +408,14 @@ def rollout_step(
         1.0 where a target point lies strictly on the removed side of the plane, else 0.0.
     features : (K, 4) or (0, 4) float
         Removal features of the next commanded planes on the cut clouds.
+    next_z : (K,) or (0,) float
+        The next commanded planes' offsets z (``next_offsets`` itself without ``next_depth``).
     """
     k_count = normals.shape[0]
     chamfer = np.empty(k_count)
     overcut = np.zeros(k_count)
     features = np.zeros((next_frames.shape[0], 4))
+    next_z = np.zeros(next_frames.shape[0])
     next_chunk = np.zeros(1, dtype=np.int64)
     for _ in nb.prange(workers):
         sc = _new_scratch(tg, st)
@@ -407,13 +428,15 @@ def rollout_step(
             offsets,
             next_frames,
             next_offsets,
+            next_depth,
             tol,
             chamfer,
             overcut,
             features,
+            next_z,
             sc,
         )
-    return chamfer, overcut, features
+    return chamfer, overcut, features, next_z
 
 
 @nb.njit(**NO_RC)
