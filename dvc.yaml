@@ -75,6 +75,87 @@ stages:
       - reports/headline/mbrl/seed${item.seed}-alpha${item.alpha}.json:
           cache: false
 
+  sac-train:
+    cmd: >-
+      grind sac-train --params params.yaml --clouds-dir data/clouds --out-dir models/sac/MFRL-SAC
+      --timing reports/timings/sac-train.json
+    deps:
+      - data/clouds
+      - src/pipeline/sac
+      - src/pipeline/stages/sac.py
+      - src/pipeline/sim
+      - src/pipeline/geometry
+    params:
+      - sac
+      - sim
+    outs:
+      - models/sac/MFRL-SAC
+      - reports/timings/sac-train.json:
+          cache: false
+
+  # DirectReg: one data set, one training and one model folder per variant of directreg.variants.
+  # Variants marked long (L, AB, AC) write a "skipped" marker in a second unless directreg.long_runs
+  # is true; flipping it reruns them (a param they read) and what depends on their outputs.
+  directreg-data:
+    foreach: ${directreg.variants}
+    do:
+      cmd: >-
+        grind directreg-data --params params.yaml --clouds-dir data/clouds --variant ${key}
+        --out data/directreg/${key}.npz --timing reports/timings/directreg-data-${key}.json
+      deps:
+        - data/clouds
+        - src/pipeline/stages/directreg_data.py
+        - src/pipeline/stages/directreg_config.py
+        - src/pipeline/directreg/dataset.py
+        - src/pipeline/directreg/storage.py
+        - src/pipeline/sim
+        - src/pipeline/geometry
+      params:
+        - directreg.variants.${key}
+        - directreg.points
+        - directreg.episode_steps
+        - directreg.data_seed
+        - directreg.long_runs
+        - sim
+      outs:
+        - data/directreg/${key}.npz
+        - reports/timings/directreg-data-${key}.json:
+            cache: false
+
+  directreg-train:
+    foreach: ${directreg.variants}
+    do:
+      cmd: >-
+        grind directreg-train --params params.yaml --variant ${key} --data data/directreg/${key}.npz
+        --out-dir models/directreg/${key} --metrics reports/directreg/${key}.json
+        --timing reports/timings/directreg-train-${key}.json
+      deps:
+        - data/directreg/${key}.npz
+        - src/pipeline/stages/directreg_train.py
+        - src/pipeline/stages/directreg_config.py
+        - src/pipeline/directreg
+      params:
+        - directreg.variants.${key}
+        - directreg.points
+        - directreg.latent
+        - directreg.encoder_widths
+        - directreg.decoder_widths
+        - directreg.transition_widths
+        - directreg.batch_size
+        - directreg.learning_rate
+        - directreg.val_fraction
+        - directreg.seed
+        - directreg.threads
+        - directreg.overcut
+        - directreg.overcut_tolerance_mm
+        - directreg.long_runs
+      outs:
+        - models/directreg/${key}
+        - reports/timings/directreg-train-${key}.json:
+            cache: false
+        - reports/directreg/${key}.json:
+            cache: false
+
   evaluate:
     cmd: >-
       grind evaluate --params params.yaml --clouds-dir data/clouds

@@ -53,9 +53,11 @@ mpc:
   overcut_penalty: 1000.0     # cost of a step whose predicted plane cuts the target
   stop_price: 1.0             # ours: safety price of one protective stop, in shape-error units (mm^2);
                               # a step costs P(stop) x (shape before + price) + (1 - P) x shape after
-  depth_sampling: surface     # fixed: z from the object's z range (the paper); surface (ours): a depth
-                              # below the shape's highest point along the normal, every plane cuts
-  depth_range_mm: [0.05, 8.0] # surface only: the sampled depth range, mm (8: past the deepest cut a force limit allows)
+  depth_sampling: fixed       # fixed: z from the object's z range (the paper); surface (ours): a fraction of
+                              # the way from the shape's top along the normal down to depth_margin_mm below
+                              # the target's top: every plane cuts, none only over-cuts (the method
+                              # Proposed-surface runs it beside Proposed; planners compares both)
+  depth_margin_mm: 0.5        # surface only: as prepare.z_margin_mm, the depth allowed below the target's top
   finish_improvement_mm2: 0.002  # finished when no candidate lowers the predicted shape error by more
   beta: 0.0                   # variance reduction factor (simulation: 0)
   cem_iterations: 4           # CEM only: populations of n_samples / cem_iterations
@@ -89,6 +91,37 @@ mbrl:
   n_episodes: 12              # N_episode: 15 + 12 x 40 = 495 steps of data, the paper's 0.5K
   steps: 40                   # T
 
+# DirectReg (paper, section VI-B): MPC with a transition model and no cutting model, a point-cloud
+# auto-encoder (PointNet encoder, MLP decoder, Chamfer loss) and a latent transition z' = z + f(z, a)
+# (src/pipeline/directreg/). Data: the simulator under uniform random actions within the action
+# bounds, episodes of T steps from the initial shape; stored as float16 offsets of N-point clouds
+# in a compressed .npz: about 72 B per step measured on A (4K steps: 0.29 MB), 910K steps ~ 65 MB.
+# Planning: the same MPC, optimizer, K, H and cost as Proposed, the decoded clouds in place of the
+# CSAM's predictions, no variance or stop term.
+directreg:
+  points: 256                 # N: points per cloud (the simulator's 2048 by farthest-point sampling)
+  latent: 64                  # size of the latent vector
+  encoder_widths: [32, 64, 128]   # PointNet's shared per-point MLP, then max-pool and a linear head
+  decoder_widths: [256, 512]  # MLP to 3 N, started at the initial cloud (a blob collapses)
+  transition_widths: [256, 256]   # f: MLP of [z, a normalised by the action bounds]
+  batch_size: 128
+  learning_rate: 0.001        # Adam, both phases
+  val_fraction: 0.05          # last episodes of each object held out for the validation losses
+  seed: 0                     # training seed (weights, batches)
+  data_seed: 0                # data seed: with the object and episode number, every episode's
+  episode_steps: 40           # T of the random episodes (= evaluate.steps)
+  threads: 1                  # torch CPU threads for training (2 cores shared: 1 thread 0.30 s per batch, 2 threads 0.96 s)
+  overcut: decoded            # decoded: a decoded point moves into the target (the issue's rule); plane: the commanded plane cuts it
+  overcut_tolerance_mm: 0.5   # decoded: deeper than the state's own reconstruction by more than this
+  long_runs: false            # true: also DirectReg-L (910K steps), -AB and -AC (91K of A + 91K of B or C); see README
+  generalize_model: DirectReg-M   # DirectReg-A on B and C is this model (91K steps of A)
+  variants:                   # objects: whose episodes; steps: per object; epochs: auto-encoder, transition
+    DirectReg-S: {objects: [A], steps: 4500, ae_epochs: 30, transition_epochs: 100, alias: S}
+    DirectReg-M: {objects: [A], steps: 91000, ae_epochs: 2, transition_epochs: 8, alias: M}
+    DirectReg-L: {objects: [A], steps: 910000, ae_epochs: 1, transition_epochs: 2, alias: L, long: true}
+    DirectReg-AB: {objects: [A, B], steps: 91000, ae_epochs: 2, transition_epochs: 8, alias: M, long: true}
+    DirectReg-AC: {objects: [A, C], steps: 91000, ae_epochs: 2, transition_epochs: 8, alias: M, long: true}
+
 # Task performance on the training object (paper, Fig. 8 and Table I).
 evaluate:
   object: A
@@ -97,7 +130,7 @@ evaluate:
   runs: 6                     # per method; Proposed: last two episodes' CSDM x 3 seeds
   reference_margin: 0.15      # reference line 15 % above Proposed-GT's mean final error
   seed: 1000                  # seeds of the evaluation runs (simulator noise and planning)
-  methods: [Random, Geometric, Proposed, Proposed-paper, Proposed-GT]
+  methods: [Random, Geometric, Proposed, Proposed-surface, Proposed-paper, Proposed-GT]
   first_step_plannings: 600   # plannings from the initial shape for the first-plane distribution
   overcut_tolerance_mm: 0.1   # a cut this shallow into the target is within a 3D printer's layer and sanding; deeper ruins the part
 
@@ -109,8 +142,48 @@ generalize:
   runs_per_model: 2           # final CSDM of each seed, twice: 6 runs
   reference_margin: 0.15
   seed: 2000
-  methods: [Random, Geometric, Proposed, Proposed-paper, Proposed-GT]
+  methods: [Random, Geometric, Proposed, Proposed-surface, Proposed-paper, Proposed-GT]
   overcut_tolerance_mm: 0.1   # a cut this shallow into the target is within a 3D printer's layer and sanding; deeper ruins the part
+
+# MFRL-SAC (paper, section VI-B): stable-baselines3's Soft Actor-Critic, model-free, on the
+# simulator's Gymnasium env (src/pipeline/sac). Observation: the surface's height above the
+# target at probes_per_side^2 probes, plus t/T; reward: the decrease of the shape error over the
+# initial one, an over-cutting step costing overcut_penalty (mm^2) as in the MPC cost.
+sac:
+  object: A                   # the object it trains on (the paper: A)
+  total_steps: 91000          # environment steps, all envs together (the paper: 91K)
+  steps: 40                   # T per episode (as evaluate.steps); the T-th step is terminal
+  seed: 0                     # SAC(seed=...) and the envs (env i reset with seed + i)
+  n_envs: 4                   # envs stepped side by side in one process (DummyVecEnv)
+  net_arch: [64, 64]          # hidden layers of the actor and of each critic
+  learning_rate: 0.0003       # Adam step size (SB3's default)
+  buffer_size: 100000         # replay capacity, >= total_steps: nothing is forgotten
+  batch_size: 256             # transitions per gradient step (SB3's default)
+  learning_starts: 1000       # uniform random actions before the first update
+  train_freq: 1               # update every vectorised step (n_envs transitions) ...
+  gradient_steps: 2           # ... with this many gradient steps: 1 per 2 transitions, 45.5K in all
+  gamma: 0.99                 # discount
+  tau: 0.005                  # target-critic averaging rate (SB3's default)
+  probes_per_side: 8          # 8 x 8 = 64 probe heights over the target's xy extent
+  probe_radius_mm: 3.0        # a probe's height: the highest point within this xy distance
+  overcut_penalty: 1000.0     # cost of an over-cutting step in mm^2, as mpc.overcut_penalty
+  log_every: 1000             # MLflow: episode returns, shape errors, over-cuts and losses every 1000 steps
+  device: auto                # auto: CUDA when there is one, else CPU
+  torch_threads: 1            # small networks train fastest on one CPU thread (the env uses the other core)
+
+# Planners by budget (ours): the final shape error against K with Proposed-GT's model, so
+# only the planner differs. All four planners over fixed z (the paper's sampling); random
+# shooting also over surface depths: about 9 CPU-minutes in all. Every planner under both
+# samplings would take about 20 (every surface candidate cuts material: at K = 1000 a surface
+# plan takes about 8x a fixed one's time).
+planners:
+  object: A
+  budgets: [62, 125, 250, 500, 1000]  # K: candidates per plan, over all of a planner's iterations
+  planners: [random_shooting, cem@fixed, icem@fixed, mppi@fixed]  # a plain name runs under every depth_samplings entry
+  depth_samplings: [fixed, surface]
+  runs: 6                     # per planner, sampling and K; run r meets the same simulator noise everywhere
+  steps: 40                   # T (= evaluate.steps)
+  seed: 4000                  # seeds of the runs (simulator noise and planning)
 
 # --- Real grinding cells (RECORDING.md): recordings in, the next cut out ---------------------
 # `grind ingest`, `grind train`, `grind plan` and `grind record` (the virtual robot cell).

@@ -113,12 +113,12 @@ def test_planner_variance_is_the_latent_variance(fitted, queries):
     gram = kernel(x_train)  # K + sigma_n^2 I
     k_star = signal(xq, x_train)
     latent = signal.diag(xq) - np.einsum("ij,ji->i", k_star, np.linalg.solve(gram, k_star.T))
-    latent *= reg._y_train_std ** 2
+    latent *= reg._y_train_std**2
     features = np.c_[queries[:, 0], np.zeros((len(queries), 3))]
     actions = np.c_[queries[:, 1], np.zeros(len(queries)), np.zeros(len(queries))]
     _, var = fitted.predict(features, actions)
     np.testing.assert_allclose(var, np.maximum(latent, 0.0), rtol=1e-6, atol=1e-12)
-    noise = kernel.k2.noise_level * reg._y_train_std ** 2
+    noise = kernel.k2.noise_level * reg._y_train_std**2
     np.testing.assert_allclose(fitted.observation_variance(features, actions), var + noise, rtol=1e-6)
     assert noise > 0.0
 

@@ -57,11 +57,15 @@ def test_repro_makes_every_output(project: tuple[Path, dict[str, str]]) -> None:
     work, _ = project
     for name in ("A", "B", "C"):
         metrics = json.loads((work / f"reports/metrics/{name}.json").read_text())
-        assert {"Random", "Geometric", "Proposed", "Proposed-GT", "reference_line"} <= set(metrics)
+        assert {"Random", "Geometric", "Proposed", "Proposed-paper", "Proposed-GT", "reference_line"} <= set(
+            metrics
+        )
+    planners = json.loads((work / "reports/metrics/planners.json").read_text())
+    assert "random_shooting@fixed" in planners or "random_shooting" in planners
     assert (work / "reports/report.html").is_file() and (work / "reports/report.md").is_file()
     assert sorted(p.stem for p in (work / "reports/timings").glob("*.json")) == sorted(
         ["prepare", "collect-seed0", "collect-seed1", "collect-seed2", "mbrl-seed0-alpha3.0",
-         "mbrl-seed1-alpha3.0", "mbrl-seed2-alpha3.0", "evaluate", "generalize-B", "generalize-C",
+         "mbrl-seed1-alpha3.0", "mbrl-seed2-alpha3.0", "evaluate", "generalize-B", "generalize-C", "planners",
          "robot-collect-seed0", "robot-mbrl-6in-seed0", "robot-mbrl-2in-seed0", "robot-evaluate-A",
          "robot-evaluate-B"]
     )  # fmt: skip

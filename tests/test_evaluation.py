@@ -4,6 +4,7 @@ on hand-made episodes whose answers are known."""
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 
 import numpy as np
 import pandas as pd
@@ -141,7 +142,9 @@ def test_intervals_are_fixed_by_the_seed_whatever_the_methods_order():
 # --- idle steps -----------------------------------------------------------------------------
 
 
-def _idle_episode(v_geom: list[float], finished: list[bool] | None = None, idle_candidates=None) -> Episode:
+def _idle_episode(
+    v_geom: Sequence[float], finished: list[bool] | None = None, idle_candidates: list[float] | None = None
+) -> Episode:
     """An episode of len(v_geom) steps with the given V_geom (and, if given, the new columns)."""
     n = len(v_geom)
     steps = pd.DataFrame(0.0, index=range(n), columns=list(STEP_COLUMNS))

@@ -128,6 +128,9 @@ class _Fixed:
     def act(self, state: np.ndarray, rng: np.random.Generator) -> Decision:
         return Decision(self.actions.pop(0), np.nan, np.nan, np.nan, 0)
 
+    def reset(self) -> None:
+        pass
+
 
 def test_episode_table_carries_the_depth_of_every_step() -> None:
     s = box_support(ROLL, PITCH)

@@ -116,22 +116,39 @@ def test_mlflow_runs_carry_config_metrics_and_tags(tiny: Path) -> None:
     assert [m.step for m in client.get_metric_history(run_id, "learning_curve")] == [1, 2]
     assert len(client.get_metric_history(run_id, "shape_error_ep01")) == 4  # t = 0..3
     evaluated = mlflow.search_runs(experiment_names=["grind-evaluate"])
-    assert set(evaluated["tags.method"]) == {"Random", "Geometric", "Proposed", "Proposed-GT"}
+    assert set(evaluated["tags.method"]) == {
+        "Random",
+        "Geometric",
+        "Proposed",
+        "Proposed-surface",
+        "Proposed-paper",
+        "Proposed-GT",
+    }
 
 
 def test_evaluate_and_generalize_write_metrics_with_the_keys(tiny: Path) -> None:
     for name in ("A", "B"):
         metrics = json.loads((tiny / f"reports/metrics/{name}.json").read_text())
-        for method in ("Random", "Geometric", "Proposed", "Proposed-GT"):
+        for method in (
+            "Random",
+            "Geometric",
+            "Proposed",
+            "Proposed-surface",
+            "Proposed-paper",
+            "Proposed-GT",
+        ):
             assert METRIC_KEYS <= set(metrics[method]), method
         assert metrics["Proposed"]["data_steps"] > 0 and metrics["Geometric"]["data_steps"] == 0
+        assert metrics["Proposed-paper"]["data_steps"] == metrics["Proposed"]["data_steps"]
+        assert metrics["Proposed-surface"]["idle_candidate_fraction"] == 0.0  # every plane cuts
+        assert metrics["Proposed-paper"]["idle_candidate_fraction"] > 0.0  # the paper's fixed z range
         assert metrics["Random"]["t1_prediction_error_rate_pct_mean"] is None
         curves = pd.read_csv(tiny / f"reports/curves/{name}.csv")
         assert list(curves["step"]) == [0, 1, 2, 3]
         assert (tiny / f"reports/shapes/{name}/Proposed.ply").is_file()
         runs = pd.read_parquet(tiny / f"reports/runs/{name}.parquet")
         assert runs.groupby("method")["run"].nunique().to_dict() == dict.fromkeys(
-            ("Geometric", "Proposed", "Proposed-GT", "Random"), 6
+            ("Geometric", "Proposed", "Proposed-GT", "Proposed-paper", "Proposed-surface", "Random"), 6
         )
     first = pd.read_csv(tiny / "reports/first_actions/A.csv")
     assert first.groupby("method").size().to_dict() == {"Geometric": 3, "Proposed": 3}

@@ -147,7 +147,7 @@ def test_make_optimizer_names():
     assert make_optimizer("random_shooting", 77) == RandomShooting(77)
     assert make_optimizer("cem", 80, iterations=5, elite_frac=0.2) == CEM(80, 5, 0.2)
     with pytest.raises(ValueError, match="unknown optimizer"):
-        make_optimizer("mppi", 10)
+        make_optimizer("nelder_mead", 10)
 
 
 # -- the MPC ------------------------------------------------------------------------------

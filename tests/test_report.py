@@ -119,7 +119,7 @@ def run_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
         "evaluate": {"object": "A", "alpha": 3.0, "steps": T, "runs": RUNS, "methods": list(METHODS)},
         "generalize": {"objects": ["B", "C"], "alpha": 3.0, "steps": T, "methods": list(METHODS)},
         "mbrl": {"seeds": list(SEEDS), "alphas": list(ALPHAS), "n_episodes": 3, "steps": T},
-        "mpc": {"n_samples": 8, "horizon": 2, "stop_penalty": 1000.0},
+        "mpc": {"n_samples": 8, "horizon": 2, "stop_price": 1.0, "depth_sampling": "fixed"},
     }
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(params), encoding="utf-8")
     rep = tmp_path / "reports"
@@ -222,7 +222,7 @@ def test_report_holds_every_figure_and_table(run_dir: Path) -> None:
     assert tables.HOLDS in text
     assert "42.0" in text and "not recorded" in text  # timed and untimed stages
     assert "scipy" in text and "git commit" in text
-    assert "adds 1000 × the predicted probability of a protective stop" in text
+    assert "a safety price of 1 mm² per stop" in text and "mpc.depth_sampling = fixed" in text
 
     md = (run_dir / "reports" / "report.md").read_text(encoding="utf-8")
     for _, title in SECTIONS:

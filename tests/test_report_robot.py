@@ -228,15 +228,15 @@ def test_robot_tables_hold_our_numbers_beside_the_papers(root: Path) -> None:
     assert set(steps["object"]) == set(OBJECTS) and set(steps["method"]) == set(METHODS)
     assert _cell(steps, "steps to reference", object="A", method="Proposed") == "3.25 ± 0.5"
     assert _cell(steps, "runs reaching it", object="B", method="Random") == "0 / 4"
-    assert _cell(steps, "p vs Proposed (paired t)", object="C", method="Geometric") == "0.012 *"
+    assert _cell(steps, "paired t (paper)", object="C", method="Geometric") == "0.012 *"
     assert _cell(steps, "paper (Table II, real robot)", object="A", method="Geometric") == "27.3 ± 1.9"
     assert _cell(steps, "paper (Table II, real robot)", object="B", method="Proposed") == "13.0 ± 2.0"
     assert _cell(steps, "paper (Table II, real robot)", object="C", method="Proposed") == "9.7 ± 1.4"
     assert _cell(steps, "paper (Table II, real robot)", object="C", method="Proposed-2in") == tables.DASH
     # Wilcoxon on the steps per run, from the runs table: Proposed's runs reach the line 1 step earlier
     # on odd runs only, so the paired differences are not all equal and the test has a p-value.
-    assert _cell(steps, "Wilcoxon p", object="A", method="Geometric") != tables.DASH
-    assert _cell(steps, "Wilcoxon p", object="A", method="Proposed") == tables.DASH
+    assert _cell(steps, "Wilcoxon, censored at T+1", object="A", method="Geometric") != tables.DASH
+    assert _cell(steps, "Wilcoxon, censored at T+1", object="A", method="Proposed") == tables.DASH
 
     t1 = _table(sec, "robot-t1")
     assert list(t1["method"]) == list(METHODS)

@@ -44,8 +44,8 @@ def test_bootstrap_interval_needs_two_finite_values() -> None:
     assert bootstrap_ci(np.array([1.0]), rng) is None
     assert bootstrap_ci(np.array([1.0, np.nan, np.inf]), rng) is None
     assert bootstrap_ci(np.array([2.0, 2.0, 2.0]), rng) == (2.0, 2.0)  # a constant: no spread
-    lo, hi = bootstrap_ci(np.array([1.0, np.nan, 3.0]), rng)  # type: ignore[misc]
-    assert 1.0 <= lo <= hi <= 3.0
+    ci = bootstrap_ci(np.array([1.0, np.nan, 3.0]), rng)
+    assert ci is not None and 1.0 <= ci[0] <= ci[1] <= 3.0
     with pytest.raises(ValueError, match="level"):
         bootstrap_ci(np.array([1.0, 2.0]), rng, level=95)
 
@@ -65,12 +65,12 @@ def _by_hand(a: list[float], b: list[float]) -> float:
 
     observed = r_plus(np.ones(d.size))
     null = np.array([r_plus(np.array(s)) for s in itertools.product((1.0, -1.0), repeat=d.size)])
-    return min(1.0, 2.0 * min(np.mean(null >= observed), np.mean(null <= observed)))
+    return min(1.0, 2.0 * float(min(np.mean(null >= observed), np.mean(null <= observed))))
 
 
 T = 40
 NEVER = T + 1
-CASES = {
+CASES: dict[str, tuple[list[float], list[float]]] = {
     # Geometric one step slower in five pairs and never reaching the line in one: all signs one way.
     "one-sided": ([11.0, 12, 11, 13, 12, NEVER], [10.0, 11, 10, 12, 11, 20]),
     # Both censored in two pairs (ties at T + 1: zero differences), mixed signs elsewhere.

@@ -1,6 +1,9 @@
 """Depth sampled from the surface (``mpc.depth_sampling: surface``), finished parts, and the
-share of idle candidates: every drawn plane touches the state, the depth-to-z conversion by
-hand, fast kernels against the brute force, and the MPC's bookkeeping."""
+share of idle candidates: every drawn plane touches the state, the conversion to z by hand,
+fast kernels against the brute force, and the MPC's bookkeeping.
+
+Under surface sampling a candidate's third component is a fraction f of the way from the
+shape's highest point along the normal down to ``margin`` below the target's highest point."""
 
 from __future__ import annotations
 
@@ -18,13 +21,16 @@ from pipeline.sim import GrindingSimulator, ResistanceModel
 
 LOWER = np.array([-25.0, -25.0, 14.0])
 UPPER = np.array([25.0, 25.0, 28.0])
-DEPTHS = (0.05, 3.0)
+FRACTIONS = (0.02, 1.0)
+MARGIN = 3.0
 
 
-def random_state(rng: np.random.Generator) -> np.ndarray:
-    """A lumpy random cloud: a box's points pushed around, 300 of them, 8 to 22 mm high."""
-    pts = rng.uniform([-10.0, -10.0, 0.0], [10.0, 10.0, 1.0], (300, 3))
-    pts[:, 2] = 8.0 + 14.0 * rng.random(300) * (1.0 + np.sin(pts[:, 0] / 3.0)) / 2.0
+def random_state(initial: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The test's 20 mm box with random lumps of up to 6 mm raised on its top face (over the 15 mm
+    target box of the same footprint)."""
+    pts = initial.copy()
+    top = pts[:, 2] >= pts[:, 2].max() - 1e-9
+    pts[top, 2] += 6.0 * rng.random(int(top.sum())) * (1.0 + np.sin(pts[top, 0] / 3.0)) / 2.0
     return pts
 
 
@@ -32,37 +38,36 @@ def random_state(rng: np.random.Generator) -> np.ndarray:
 def test_surface_planes_always_touch_the_state(workpiece, backend):
     """For random states and orientations, every plane of every horizon step drawn as a depth
     below the (predicted) shape's highest point removes material: V_geom > 0 throughout."""
-    _, target = workpiece
+    initial, target = workpiece
     ev = RolloutEvaluator(target, backend=backend, device="cpu")
-    lo, hi = np.r_[LOWER[:2], DEPTHS[0]], np.r_[UPPER[:2], DEPTHS[1]]
+    lo, hi = np.r_[LOWER[:2], FRACTIONS[0]], np.r_[UPPER[:2], FRACTIONS[1]]
     for seed in range(3):
         rng = np.random.default_rng(seed)
-        state = random_state(rng)
+        state = random_state(initial, rng)
         seq = uniform_sequences(lo, hi, 60, 3, rng)
-        r = ev.evaluate(state, seq, TrueDeviation(ResistanceModel()), 0.0, surface=True)
+        r = ev.evaluate(state, seq, TrueDeviation(ResistanceModel()), 0.0, surface=True, margin=MARGIN)
         assert (r.features[..., 0] > 0.0).all()
 
 
 def test_depth_to_z_by_hand():
-    """A flat top at z = 20 (and a corner point at 21 on a 2-point cloud): an untilted plane at
-    depth 1.5 lies at z = 18.5; rolled by 30 degrees, the highest point along the normal is the
-    corner's n.p, computed here by hand, and z is that minus the depth."""
+    """A state with its top point at z = 21 over a target whose top is at 11: an untilted plane a
+    quarter of the way down to 3 mm below the target's top lies at z = 21 - 0.25 (21 - 8) = 17.75;
+    rolled by 30 degrees, both tops are the largest n.p, computed here by hand."""
     state = np.array([[0.0, 0.0, 20.0], [5.0, 8.0, 21.0], [-5.0, -8.0, 12.0]])
     target = state - [0.0, 0.0, 10.0]
     ev = RolloutEvaluator(target, backend="fast")
-    seq = np.array([[[0.0, 0.0, 1.5]], [[30.0, 0.0, 1.5]]])
+    seq = np.array([[[0.0, 0.0, 0.25]], [[30.0, 0.0, 0.25]]])
     given = seq.copy()
-    r = ev.evaluate(state, seq, ZeroDeviation(), 0.0, surface=True)
-    np.testing.assert_array_equal(seq, given)  # the caller's depths are not overwritten
-    assert r.commanded_z[0, 0] == pytest.approx(21.0 - 1.5)
+    r = ev.evaluate(state, seq, ZeroDeviation(), 0.0, surface=True, margin=3.0)
+    np.testing.assert_array_equal(seq, given)  # the caller's fractions are not overwritten
+    assert r.commanded_z[0, 0] == pytest.approx(21.0 - 0.25 * (21.0 - 8.0))
     n = plane_frames(np.array([[30.0, 0.0, 0.0]]))[0, 2]
     top = max(float(n @ p) for p in state)
-    assert r.commanded_z[1, 0] == pytest.approx(top - 1.5)
-    # The flat-top case of the docstring: all three points at 20 -> z = 18.5.
-    flat = state.copy()
-    flat[:, 2] = 20.0
-    r = ev.evaluate(flat, seq[:1], ZeroDeviation(), 0.0, surface=True)
-    assert r.commanded_z[0, 0] == pytest.approx(18.5)
+    floor = max(float(n @ p) for p in target) - 3.0
+    assert r.commanded_z[1, 0] == pytest.approx(top - 0.25 * (top - floor))
+    # A fraction of 1 and no margin: the plane at the target's own top, which it touches, no deeper.
+    r = ev.evaluate(state, np.array([[[0.0, 0.0, 1.0]]]), ZeroDeviation(), 0.0, surface=True)
+    assert r.commanded_z[0, 0] == pytest.approx(11.0) and not r.overcut[0, 0]
 
 
 def test_surface_fast_equals_bruteforce(workpiece):
@@ -70,17 +75,19 @@ def test_surface_fast_equals_bruteforce(workpiece):
     and costs (the second step's z comes from the cut cloud, not the state)."""
     initial, target = workpiece
     rng = np.random.default_rng(7)
-    lo, hi = np.r_[LOWER[:2], DEPTHS[0]], np.r_[UPPER[:2], DEPTHS[1]]
+    lo, hi = np.r_[LOWER[:2], FRACTIONS[0]], np.r_[UPPER[:2], FRACTIONS[1]]
     seq = uniform_sequences(lo, hi, 40, 3, rng)
     dev = TrueDeviation(ResistanceModel())
-    fast = RolloutEvaluator(target, backend="fast").evaluate(initial, seq, dev, 2.0, surface=True)
-    ref = RolloutEvaluator(target, backend="torch", device="cpu").evaluate(initial, seq, dev, 2.0, surface=True)
+    fast = RolloutEvaluator(target, backend="fast").evaluate(initial, seq, dev, 2.0, surface=True, margin=1.0)
+    torch_ev = RolloutEvaluator(target, backend="torch", device="cpu")
+    ref = torch_ev.evaluate(initial, seq, dev, 2.0, surface=True, margin=1.0)
     np.testing.assert_allclose(fast.commanded_z, ref.commanded_z, rtol=0, atol=1e-9)
     np.testing.assert_allclose(fast.features, ref.features, rtol=0, atol=1e-9)
     np.testing.assert_allclose(fast.costs, ref.costs, rtol=1e-9)
-    # The second plane's z differs from the state's support minus its depth: it follows the cut.
+    # The second plane's z differs from the one the state's top would give: it follows the cut.
     n1 = plane_frames(seq[:, 1])[:, 2]
-    from_state = (n1 @ initial.T).max(axis=1) - seq[:, 1, 2]
+    top, floor = (n1 @ initial.T).max(axis=1), (n1 @ target.T).max(axis=1) - 1.0
+    from_state = top - seq[:, 1, 2] * (top - floor)
     assert np.abs(from_state - fast.commanded_z[:, 1]).max() > 0.1
 
 
@@ -88,19 +95,20 @@ def surface_mpc(target: np.ndarray, optimizer, finish: float | None = None) -> M
     ev = RolloutEvaluator(target, backend="fast")
     return MPC(
         ev, optimizer, LOWER, UPPER, 2, 0.0, 0.0, 1.0,
-        depth_sampling="surface", depth_range=DEPTHS, finish_improvement=finish,
+        depth_sampling="surface", depth_margin=MARGIN, finish_improvement=finish,
     )  # fmt: skip
 
 
 @pytest.mark.parametrize("optimizer", [RandomShooting(48), CEM(48, 2)], ids=["random_shooting", "cem"])
 def test_surface_mpc_commands_a_resolved_cutting_plane(workpiece, optimizer):
-    """The MPC's action is a plane [roll, pitch, z] with z resolved from the chosen depth: it
-    touches the state; no candidate idles."""
+    """The MPC's action is a plane [roll, pitch, z] with z resolved from the chosen fraction: it
+    touches the state; no candidate idles (a fraction of exactly 0 has probability 0)."""
     initial, target = workpiece
     plan = surface_mpc(target, optimizer).plan(initial, ZeroDeviation(), np.random.default_rng(0))
-    top = float((plane_frames(plan.action[None])[0, 2] @ initial.T).max())
-    assert plan.action[2] == pytest.approx(top - plan.sequence[0, 2])
-    assert DEPTHS[0] <= plan.sequence[0, 2] <= DEPTHS[1]
+    n = plane_frames(plan.action[None])[0, 2]
+    top, floor = float((n @ initial.T).max()), float((n @ target.T).max()) - MARGIN
+    assert plan.action[2] == pytest.approx(top - plan.sequence[0, 2] * (top - floor))
+    assert 0.0 <= plan.sequence[0, 2] <= 1.0
     assert plan.idle_candidates == 0.0
 
 

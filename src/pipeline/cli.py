@@ -21,6 +21,15 @@ STAGES: dict[str, tuple[str, str]] = {
     "prepare": ("pipeline.stages.prepare", "Check each object's meshes and sample its point clouds."),
     "collect": ("pipeline.stages.collect", "Initial random cutting surfaces of one seed."),
     "mbrl": ("pipeline.stages.mbrl", "MBRL episodes of one seed and alpha, logged to MLflow."),
+    "directreg-data": (
+        "pipeline.stages.directreg_data",
+        "DirectReg: random-action transitions of one variant.",
+    ),
+    "directreg-train": (
+        "pipeline.stages.directreg_train",
+        "DirectReg: train one variant, registered in MLflow.",
+    ),
+    "sac-train": ("pipeline.stages.sac", "Train MFRL-SAC (model-free Soft Actor-Critic), logged to MLflow."),
     "evaluate": ("pipeline.stages.evaluate", "Compare the methods on the training object."),
     "generalize": ("pipeline.stages.generalize", "Use the learned CSDM unchanged on other objects."),
     "planners": ("pipeline.stages.planners", "Final shape error against the sample budget, per planner."),

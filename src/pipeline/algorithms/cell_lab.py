@@ -117,6 +117,9 @@ def episode_from_session(recorded: RecordedSession, table: pd.DataFrame) -> Epis
             "true_dz": truth["deviation_mm"].to_numpy(dtype=np.float64),
             "overcut": truth["overcut"].to_numpy(dtype=bool),
             "overcut_depth_mm": truth["overcut_depth_mm"].to_numpy(dtype=np.float64),
+            "idle_candidates": truth.get("idle_candidates", pd.Series(np.nan, index=truth.index)).to_numpy(
+                dtype=np.float64
+            ),
         }
     )
     return Episode(steps, recorded.observed_errors, recorded.final_state)

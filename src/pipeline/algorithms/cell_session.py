@@ -66,6 +66,9 @@ class RandomVolumePolicy:
             f"no plane with V_geom in [{lo_v}, {hi_v}] that does not over-cut in {self.max_draws} draws"
         )
 
+    def reset(self) -> None:
+        """Random keeps nothing."""
+
 
 @dataclass(frozen=True)
 class RecordedSession:
@@ -123,6 +126,7 @@ def record_session(
         return float(chamfer(visible_cloud(cell.mesh(), cell.scanner, n_points), visible_target))
 
     first = cell.reset()
+    policy.reset()
     take(first)
     rows_error = [true_error()]
     latest = first
@@ -159,6 +163,7 @@ def record_session(
             "true_features": dict(zip(TRUE_FEATURES, map(float, result.true_features), strict=True)),
             "shape_error": rows_error[-1], "predicted_shape_error": float(decision.predicted_shape_error),
             "predicted_deviation_mm": float(decision.predicted_deviation),
+            "idle_candidates": float(decision.idle_candidates),
         })  # fmt: skip
         obs = observe(latest.points, np.asarray(done))
         observed.append(float(chamfer(obs.state, visible_target)))

@@ -108,12 +108,8 @@ def run_episode(
             result = sim.step(decision.action)
             state = sim.observe()
             errors.append(result.shape_error)
-            rows.append(
-                step_record(
-                    t, result, decision.predicted_deviation, decision.predicted_shape_error,
-                    decision.n_invalid, decision.idle_candidates,
-                )  # fmt: skip
-            )
+            predicted = (decision.predicted_deviation, decision.predicted_shape_error)
+            rows.append(step_record(t, result, *predicted, decision.n_invalid, decision.idle_candidates))
         if on_step is not None:
             on_step(t)
     return Episode(pd.DataFrame(rows, columns=list(STEP_COLUMNS)), np.asarray(errors), sim.cloud.copy())

@@ -3,7 +3,8 @@
 * Random: uniform actions, re-drawn while the commanded plane would over-cut the target.
 * Geometric: MPC with the GCM alone (:class:`~pipeline.models.deviation.ZeroDeviation`).
 * Proposed: MPC with the CSAM whose CSDM was learned by MBRL, with our additions to the
-  planner (depth sampled from the surface, stops priced by their expected cost, finished parts).
+  planner (stops priced by their expected cost, finished parts; ``mpc.depth_sampling``).
+* Proposed-surface: Proposed with depths sampled from the surface, whatever ``mpc`` says.
 * Proposed-paper: the same CSDMs, the paper's planner and cost exactly (z from the fixed
   range, no stop term, never finished).
 * Proposed-GT: MPC with the simulator's true, noise-free deviation (the upper bound).
@@ -24,7 +25,7 @@ from pipeline.models.deviation import DeviationModel
 from pipeline.planning.mpc import MPC
 from pipeline.types import Cloud, FloatArray
 
-METHODS = ("Random", "Geometric", "Proposed", "Proposed-paper", "Proposed-GT")
+METHODS = ("Random", "Geometric", "Proposed", "Proposed-surface", "Proposed-paper", "Proposed-GT")
 
 
 @dataclass(frozen=True)

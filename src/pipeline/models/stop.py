@@ -6,9 +6,10 @@ pushes the deepest cut it can and is stopped, and once stopped the state barely 
 the same plan repeats. This model learns the stop from the same data set, stopped steps
 included: a logistic regression on the CSDM's standardised inputs (the grinding force, and
 with it the stop, grows with the removal, so one monotone boundary is the right shape). The
-planner adds ``stop_penalty * P(stop)`` to a step's cost, as the paper adds its over-cut
-penalty; the L2 regularisation keeps the boundary soft while few stops have been seen, which
-holds the planner back from it until the data pin it down.
+planner prices a step by its expected outcome, ``P(stop)`` times the stopped outcome (the shape
+as it was, plus a safety price) and ``1 - P`` times the cut (:mod:`pipeline.planning.rollout`);
+the L2 regularisation keeps the boundary soft while few stops have been seen, which holds the
+planner back from it until the data pin it down.
 
 The fitted model is a handful of numbers (:meth:`StopModel.to_dict`), stored in the MLflow
 model's metadata beside the CSDM's GP.

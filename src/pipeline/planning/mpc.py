@@ -27,6 +27,9 @@ from pipeline.planning.rollout import Rollout, RolloutEvaluator
 from pipeline.types import Cloud, FloatArray
 
 DEPTH_SAMPLINGS = ("fixed", "surface")
+MIN_FRACTION = 0.01
+"""Surface sampling's smallest fraction of the way down: at least 0.03 mm below the top with the
+3 mm margin, so that a candidate an optimizer clips to its bound still cuts."""
 
 
 @dataclass(frozen=True)
@@ -51,7 +54,8 @@ class Plan:
     """Largest predicted decrease of the shape error over every candidate's steps up to its
     first over-cut, mm^2."""
     finished: bool
-    """``best_improvement`` is at most the finishing threshold: the part is done."""
+    """``best_improvement`` is at most the finishing threshold, or the best plan's cost is not
+    below the error minus it (leaving the part as it is costs the error): nothing is cut."""
 
 
 @dataclass
@@ -84,8 +88,9 @@ class MPC:
     horizon : H
     alpha, beta : variance-cost schedule (paper, eq. 7)
     reference_error : ``d_CD(s_L_init, s_L_target)`` of the shape the CSDM learned on
-    depth_sampling : ``fixed`` (z within the bounds, the paper) or ``surface``
-    depth_range : ``(lo, hi)`` mm, the sampled depth below the surface with ``surface``
+    depth_sampling : ``fixed`` (z within the bounds, the paper) or ``surface``: the third
+        component a fraction in [0, 1] of the way from the shape's top along the normal down to
+        ``depth_margin`` mm below the target's (:mod:`pipeline.planning.rollout`)
     price_stops : price protective stops by their expected cost (False: the paper's cost)
     finish_improvement : mm^2, or None never to call a part finished (the paper)
     """
@@ -102,7 +107,7 @@ class MPC:
         reference_error: float,
         *,
         depth_sampling: str = "fixed",
-        depth_range: tuple[float, float] = (0.05, 8.0),
+        depth_margin: float = 3.0,
         price_stops: bool = True,
         finish_improvement: float | None = None,
     ) -> None:
@@ -110,8 +115,8 @@ class MPC:
             raise ValueError(f"reference_error must be positive, got {reference_error}")
         if depth_sampling not in DEPTH_SAMPLINGS:
             raise ValueError(f"depth_sampling must be fixed or surface, got {depth_sampling!r}")
-        if not 0.0 <= depth_range[0] < depth_range[1]:
-            raise ValueError(f"depth_range must be 0 <= lo < hi, got {depth_range}")
+        if not depth_margin >= 0.0:
+            raise ValueError(f"depth_margin must be >= 0, got {depth_margin}")
         self.evaluator = evaluator
         self.optimizer = optimizer
         self.lower = np.asarray(lower, dtype=np.float64)
@@ -121,18 +126,18 @@ class MPC:
         self.beta = float(beta)
         self.reference_error = float(reference_error)
         self.surface = depth_sampling == "surface"
-        self.depth_range = (float(depth_range[0]), float(depth_range[1]))
+        self.depth_margin = float(depth_margin)
         self.price_stops = bool(price_stops)
         self.finish_improvement = finish_improvement
 
     @property
     def bounds(self) -> tuple[FloatArray, FloatArray]:
-        """The optimizer's box: the action bounds, with the depth range as third component
-        under ``surface`` sampling."""
+        """The optimizer's box: the action bounds, with ``[MIN_FRACTION, 1]`` (the fraction of the way
+        down) as third component under ``surface`` sampling."""
         if not self.surface:
             return self.lower, self.upper
         lo, hi = self.lower.copy(), self.upper.copy()
-        lo[2], hi[2] = self.depth_range
+        lo[2], hi[2] = MIN_FRACTION, 1.0
         return lo, hi
 
     def eta(self, shape_error: float) -> float:
@@ -148,8 +153,9 @@ class MPC:
     def rollout(self, state: Cloud, sequences: FloatArray, deviation: DeviationModel, eta: float) -> Rollout:
         """Score sequences as this MPC does (its sampling and its cost)."""
         return self.evaluator.evaluate(
-            state, sequences, deviation, eta, surface=self.surface, stops=self.price_stops
-        )
+            state, sequences, deviation, eta, surface=self.surface, margin=self.depth_margin,
+            stops=self.price_stops,
+        )  # fmt: skip
 
     def plan(self, state: Cloud, deviation: DeviationModel, rng: np.random.Generator) -> Plan:
         """Choose the next plane from ``state`` ``(D, 3)``."""
@@ -168,7 +174,11 @@ class MPC:
         action = result.sequence[0].copy()
         action[2] = predicted.commanded_z[0, 0]
         improvement = error - tally.lowest
-        finished = self.finish_improvement is not None and improvement <= self.finish_improvement
+        # Finished (or holding): nothing is predicted to lower the error by more than the threshold,
+        # or no plan's expected cost beats leaving the part as it is (whose cost is the error).
+        finished = self.finish_improvement is not None and (
+            improvement <= self.finish_improvement or result.cost >= error - self.finish_improvement
+        )
         return Plan(
             action=action,
             sequence=result.sequence,

@@ -70,15 +70,18 @@ def uniform_sequences(
 
 
 def powerlaw_noise(beta: float, shape: tuple[int, ...], rng: np.random.Generator) -> FloatArray:
-    """Gaussian noise of unit variance whose power spectrum along the last axis goes as ``1 / f**beta``.
+    """Gaussian noise whose power spectrum along the last axis goes as ``1 / f**beta``.
 
     ``beta = 0`` is white noise, 1 pink, 2 red (Brownian-like: neighbouring entries move
     together). The algorithm of Timmer & Koenig (1995) as in the ``colorednoise`` package that
     iCEM (Pinneri et al. 2020) uses: scale the Fourier coefficients of white noise by
-    ``f ** (-beta / 2)`` and transform back; frequencies below ``1 / n`` (only the zero one)
-    take the lowest non-zero one's scale. With the MPC's short horizon (H = 5: the
-    frequencies 0, 0.2, 0.4) the colour only shifts power between a common offset of the whole
-    sequence and step-to-step changes; with H = 1 every beta gives white noise.
+    ``f ** (-beta / 2)`` and transform back; the zero frequency takes the lowest non-zero one's
+    scale. Every entry has exactly unit variance (colorednoise's normalisation leaves the zero
+    frequency out, which matters on short axes). The noise is periodic along the axis, so the
+    first and last entries correlate as neighbours do. With the MPC's short horizon (H = 5: the
+    frequencies 0, 0.2, 0.4) the colour only shifts power from step-to-step changes to a common
+    offset of the whole sequence (beta = 2: neighbours correlate by 0.35); with H = 1 every
+    beta gives white noise.
 
     Parameters
     ----------
@@ -92,18 +95,20 @@ def powerlaw_noise(beta: float, shape: tuple[int, ...], rng: np.random.Generator
     scale = f.copy()
     scale[0] = f[1]  # f_min = 1 / n
     scale = scale ** (-beta / 2.0)
-    w = scale[1:].copy()
-    w[-1] *= (1 + (n % 2)) / 2.0  # the Nyquist coefficient of an even n is real
-    sigma = 2.0 * np.sqrt(np.sum(w**2)) / n
     coeff_shape = (*shape[:-1], len(f))
     real = rng.standard_normal(coeff_shape) * scale
     imag = rng.standard_normal(coeff_shape) * scale
-    if n % 2 == 0:
+    nyquist = n % 2 == 0
+    if nyquist:  # the Nyquist coefficient of an even n is real
         imag[..., -1] = 0.0
         real[..., -1] *= np.sqrt(2.0)
     imag[..., 0] = 0.0
     real[..., 0] *= np.sqrt(2.0)
-    return np.fft.irfft(real + 1j * imag, n=n, axis=-1) / sigma
+    # Exact variance of every entry of the inverse transform, the zero frequency included
+    # (colorednoise leaves it out, which overstates the std by 18 % at n = 5, beta = 2).
+    inner = scale[1:-1] if nyquist else scale[1:]
+    var = 2.0 * scale[0] ** 2 + 4.0 * np.sum(inner**2) + (2.0 * scale[-1] ** 2 if nyquist else 0.0)
+    return np.fft.irfft(real + 1j * imag, n=n, axis=-1) * (n / np.sqrt(var))
 
 
 def _shift(sequences: FloatArray, last: FloatArray) -> FloatArray:
@@ -115,7 +120,7 @@ def _shift(sequences: FloatArray, last: FloatArray) -> FloatArray:
 
 
 def _start(memory: FloatArray | None, shape: tuple[int, int], lo: FloatArray, hi: FloatArray) -> FloatArray:
-    """The mean a plan starts from: the remembered one (clipped to today's box) if it has
+    """The mean a plan starts from: the remembered one (clipped to this call's box) if it has
     ``shape``, else the box centre."""
     if memory is not None and memory.shape == shape:
         return np.clip(memory, lo, hi)
@@ -154,7 +159,8 @@ class RandomShooting:
 
 @dataclass(frozen=True)
 class CEM:
-    """Cross-entropy method at the same budget: ``n_samples`` split over ``iterations``.
+    """Cross-entropy method at the same budget: ``n_samples`` split over ``iterations`` (fewer
+    where K < 2 x iterations, so that it never evaluates more than K).
 
     The first population is uniform (as random shooting); each next one is Gaussian around
     the elites' mean and standard deviation, clipped to the bounds, with the best sequence so
@@ -171,14 +177,15 @@ class CEM:
         self, cost_fn: CostFn, lower: FloatArray, upper: FloatArray, horizon: int, rng: np.random.Generator
     ) -> OptimizerResult:
         lo, hi = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
-        per_iter = max(2, self.n_samples // self.iterations)
+        iterations = max(1, min(self.iterations, self.n_samples // 2))  # at most K in all
+        per_iter = max(2, self.n_samples // iterations)
         n_elite = max(1, round(self.elite_frac * per_iter))
         candidates = uniform_sequences(lo, hi, per_iter, horizon, rng)
         mean = np.zeros_like(candidates[0])
         std = np.ones_like(candidates[0])
         best_seq, best_cost = candidates[0].copy(), np.inf
         n_eval = n_bad = 0
-        for it in range(self.iterations):
+        for it in range(iterations):
             if it > 0:
                 candidates = np.clip(mean + std * rng.standard_normal((per_iter, *mean.shape)), lo, hi)
                 candidates[0] = best_seq
@@ -202,15 +209,15 @@ class ICEM:
     """Improved CEM (Pinneri et al. 2020, as mbrl-lib's ``ICEMOptimizer``) at the same budget.
 
     Per plan: ``iterations`` Gaussian populations around a mean (the box centre, or the
-    previous plan's mean shifted by one step), their noise coloured along the horizon
-    (:func:`powerlaw_noise` with ``noise_beta``) and clipped to the bounds; the population
-    shrinks by ``decay`` each iteration, the sizes summing to exactly ``n_samples``. Elites
-    are the best ``elite_frac`` of the first population's size; each next iteration ranks its
-    new candidates together with the best ``keep_elites_frac`` of the previous elites (their
-    costs known, not evaluated again); the last one evaluates the mean itself. The first
-    population of a plan holds the previous plan's kept elites shifted by one step (the freed
-    last step drawn uniformly), evaluated afresh since the state moved on. The result is the
-    best sequence evaluated.
+    previous plan's final mean shifted by one step with the box centre appended), their noise
+    coloured along the horizon (:func:`powerlaw_noise` with ``noise_beta``) and clipped to the
+    bounds. The population shrinks by ``decay`` each iteration, the sizes summing to exactly
+    ``n_samples``. Elites are the best ``elite_frac`` of the first population's size; each
+    next iteration ranks its new candidates together with the best ``keep_elites_frac`` of the
+    previous elites (their costs known, not evaluated again); the last one evaluates the mean
+    itself. The first population of a plan holds the previous plan's kept elites shifted by
+    one step (the freed last step drawn uniformly), evaluated afresh since the state moved on.
+    Mean and std move with ``momentum``. The result is the best sequence evaluated.
 
     State between calls (the shifted mean and elites) lives in this object until
     :meth:`reset`; a state of another horizon is ignored.
@@ -285,13 +292,14 @@ class MPPI:
 
     Per plan, ``iterations`` populations of Gaussian perturbations (std ``noise_std_frac`` of
     the bounds' width) around a mean sequence: the box centre, or the previous plan's result
-    shifted by one step. Each population's first candidate is the mean itself; the next mean
-    is the average of the population weighted by ``exp(-(c - c_min) / lambda)``. The cost
-    scale changes by orders over an episode (mm^2 of shape error, 1000s of penalties), so
-    ``lambda = temperature x (the population's 10th-percentile cost - c_min)``: a candidate
-    at that percentile weighs ``exp(-1 / temperature)`` of the best. One evaluation is kept
-    for the final mean; the result is the best sequence evaluated, the final mean included.
-    NaN or infinite costs weigh 0. The shifted result stays in this object until :meth:`reset`.
+    shifted by one step with the box centre appended. Each population's first candidate is
+    the mean itself; the next mean is the average of the population weighted by
+    ``exp(-(c - c_min) / lambda)`` (:func:`mppi_weights`). The cost scale changes by orders
+    over an episode (mm^2 of shape error, 1000s of penalties), so ``lambda = temperature x
+    (the population's 10th-percentile cost - c_min)``: a candidate at that percentile weighs
+    ``exp(-1 / temperature)`` of the best. One evaluation is kept for the final mean; the
+    result is the best sequence evaluated, the final mean included. NaN or infinite costs
+    weigh 0. The shifted result stays in this object until :meth:`reset`.
     """
 
     n_samples: int = 1000

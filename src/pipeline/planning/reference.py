@@ -38,13 +38,13 @@ def rollout_reference(
     seq: FloatArray,
     deviation: DeviationModel,
     device: torch.device,
-    surface: bool = False,
+    floors: FloatArray | None = None,
     chunk_pairs: int = 2**23,
 ) -> tuple[StepOutcomes, float]:
     """The outcomes of ``seq`` ``(K, H, 3)`` from ``state`` ``(D, 3)`` and the state's shape error.
 
-    With ``surface`` the third components are depths below each predicted cloud's highest point
-    along the plane's normal.
+    With ``floors`` ``(K, H)`` (surface sampling) the third components are fractions f of the way
+    from each predicted cloud's highest point along the plane's normal down to the floor.
     """
     k_count, horizon = seq.shape[:2]
     target = torch.as_tensor(target_points, device=device)
@@ -59,9 +59,9 @@ def rollout_reference(
         actions = seq[:, tau].copy()
         frames = torch.as_tensor(plane_frames(actions), device=device)
         normals = frames[:, 2]
-        if surface:
+        if floors is not None:
             top = torch.einsum("kdj,kj->kd", clouds, normals).amax(dim=1).cpu().numpy()
-            actions[:, 2] = top - actions[:, 2]
+            actions[:, 2] = top - actions[:, 2] * np.maximum(top - floors[:, tau], 0.0)
         out.commanded_z[:, tau] = actions[:, 2]
         offsets = torch.as_tensor(actions[:, 2], device=device)
         coords = torch.einsum("kdj,kaj->kda", clouds, frames)  # (K, D, 3): u, v, height + z

@@ -18,9 +18,12 @@ keeps to). ``overcut_tau`` says the predicted plane has a target point on its re
 plane that removes nothing touches nothing: its deviation, variance and stop probability are 0.
 
 A candidate's third component is z, the plane's offset (``surface=False``, the paper), or
-(``surface=True``, ours) a depth below the highest point of the current or predicted shape
-along the plane's normal, converted to z for each predicted state inside the rollout; every
-plane then touches material. :attr:`Rollout.commanded_z` holds the z's either way.
+(``surface=True``, ours) a fraction f in [0, 1] of the way down from the highest point of the
+current or predicted shape along the plane's normal to a floor ``margin`` below the target's
+highest point along it: ``z = top - f (top - floor)``, converted for each predicted state inside
+the rollout. Every plane with f > 0 then touches material, and none is drawn where it could
+only over-cut (a plane below the target's top along its normal over-cuts unless the deviation
+holds it up, which ``margin`` allows for). :attr:`Rollout.commanded_z` holds the z's either way.
 
 Two implementations share this contract. :class:`RolloutEvaluator` with ``backend="fast"``
 runs compiled, incremental, exact kernels on the CPU (:mod:`pipeline.geometry.kernels`);
@@ -245,6 +248,7 @@ class RolloutEvaluator:
         self.target = np.ascontiguousarray(target, dtype=np.float64)
         self.penalties = Penalties(float(overcut_penalty), float(stop_price))
         self.overcut_target = None if overcut_target is None else _hull_vertices(overcut_target)
+        self.target_hull = _hull_vertices(self.target)
         cuda = torch.cuda.is_available()
         self.device = torch.device(device or ("cuda" if cuda else "cpu"))
         self.backend = ("torch" if self.device.type == "cuda" else "fast") if backend == "auto" else backend
@@ -262,25 +266,34 @@ class RolloutEvaluator:
         eta: float,
         *,
         surface: bool = False,
+        margin: float = 0.0,
         stops: bool = True,
     ) -> Rollout:
         """Roll out and score ``sequences`` ``(K, H, 3)`` from ``state`` ``(D, 3)``.
 
-        ``surface``: the third components are depths below the shape's highest point along
-        each plane's normal, not offsets. ``stops``: price protective stops (ours); False gives
+        ``surface``: the third components are fractions of the way from the shape's highest
+        point along each plane's normal down to ``margin`` (mm) below the target's (see the
+        module docstring), not offsets. ``stops``: price protective stops (ours); False gives
         the paper's cost.
         """
         seq = _check_sequences(sequences)
         s = np.ascontiguousarray(state, dtype=np.float64)
+        floors = self.floors(seq, margin) if surface else None
         if self.backend == "torch":
             from pipeline.planning.reference import rollout_reference
 
-            out, start_error = rollout_reference(self.target, s, seq, deviation, self.device, surface)
+            out, start_error = rollout_reference(self.target, s, seq, deviation, self.device, floors)
         else:
-            out, start_error = self._outcomes_fast(s, seq, deviation, surface)
+            out, start_error = self._outcomes_fast(s, seq, deviation, floors)
         if self.overcut_target is not None:
             out = self._with_overcut_target(seq, out)
         return assemble(out, start_error, eta, self.penalties, stops)
+
+    def floors(self, seq: FloatArray, margin: float) -> FloatArray:
+        """``(K, H)`` the lowest z of each plane under surface sampling: ``margin`` below the
+        target's highest point along the plane's normal."""
+        normals = plane_frames(seq)[..., 2, :]
+        return np.stack([support(normals[:, t], self.target_hull) for t in range(seq.shape[1])], 1) - margin
 
     def evaluate_reference(
         self, state: Cloud, sequences: ActionSequences, deviation: DeviationModel, eta: float, **kw: bool
@@ -355,10 +368,11 @@ class RolloutEvaluator:
         return ws
 
     def _outcomes_fast(
-        self, s: FloatArray, seq: FloatArray, deviation: DeviationModel, surface: bool = False
+        self, s: FloatArray, seq: FloatArray, deviation: DeviationModel, floors: FloatArray | None = None
     ) -> tuple[StepOutcomes, float]:
         """Compiled incremental kernels: the outcomes of ``seq`` ``(K, H, 3)`` from ``s`` and
-        the state's own shape error."""
+        the state's own shape error; ``floors`` ``(K, H)``: surface sampling (:meth:`floors`)."""
+        surface = floors is not None
         k_count, horizon = seq.shape[:2]
         tg = self._grid(s)
         st = kernels.build_state_index(
@@ -371,11 +385,12 @@ class RolloutEvaluator:
         out = empty_outcomes(k_count, horizon)
         if k_count == 0 or horizon == 0:
             return out, start_error
-        given = np.ascontiguousarray(seq[:, :, 2].T)  # (H, K): z, or depths with surface
-        if surface:
-            out.commanded_z[:, 0] = support(frames[:, 0, 2], _hull_vertices(s)) - given[0]
-            # A resolved z is a support (|n.p| <= sqrt(3) max |coordinate|) minus a depth.
-            reach = 2.0 * scale + _finite_max_abs(given)
+        given = np.ascontiguousarray(seq[:, :, 2].T)  # (H, K): z, or fractions with surface
+        if floors is not None:
+            top = support(frames[:, 0, 2], _hull_vertices(s))
+            out.commanded_z[:, 0] = top - given[0] * np.maximum(top - floors[:, 0], 0.0)
+            # A resolved z lies between two supports (|n.p| <= sqrt(3) max |coordinate|).
+            reach = 2.0 * scale + _finite_max_abs(floors)
         else:
             out.commanded_z[:] = seq[:, :, 2]
             reach = max(scale, _finite_max_abs(given))
@@ -395,9 +410,10 @@ class RolloutEvaluator:
             last = tau + 1 == horizon
             next_frames = np.empty((0, 3, 3)) if last else np.ascontiguousarray(frames[:, tau + 1])
             next_given = np.empty(0) if last else given[tau + 1]
+            next_floor = np.zeros(len(next_given)) if floors is None or last else floors[:, tau + 1].copy()
             step_tol = max(tol, kernels.tolerance(_finite_max_abs(offsets)))
             chamfer, overcut, f, next_z = kernels.rollout_step(
-                tg, st, buf, normals, offsets, next_frames, next_given, step_tol, workers, surface
+                tg, st, buf, normals, offsets, next_frames, next_given, step_tol, workers, surface, next_floor
             )
             out.chamfer[:, tau], out.overcut[:, tau] = chamfer, overcut
             if not last:

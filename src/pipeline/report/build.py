@@ -15,7 +15,7 @@ from typing import Any
 
 import pandas as pd
 
-from pipeline.report import claims, figures, paper, robot, robot_tables, tables
+from pipeline.report import beyond, claims, figures, paper, robot, robot_tables, tables
 from pipeline.report.page import (
     FigureItem,
     Item,
@@ -54,7 +54,11 @@ SECTIONS = (
     ("first-actions", "First cutting surface"),
     ("renders", "Final shapes"),
     ("paper-comparison", "Against the paper"),
+    beyond.PAPER_METHOD_SECTION,
+    beyond.IDLE_SECTION,
+    beyond.PLANNERS_SECTION,
     robot.SECTION,
+    beyond.ROBUSTNESS_SECTION,
     ("settings", "Settings of the run"),
     ("versions", "Package versions"),
     ("timings", "Stage timings"),
@@ -117,6 +121,10 @@ class ReportInputs:
     """Section id -> further lines of plain text (e.g. which renderer drew the shapes)."""
     robot: RobotInputs | None = None
     """The robot experiment's outputs (``None``: the robot stages were not looked for)."""
+    planners: dict[str, Any] | None = None
+    """``reports/metrics/planners.json`` (``None``: not written)."""
+    experiments: dict[str, Any] | None = None
+    """``reports/experiments.json``, the collected whole-pipeline experiments (``None``: none)."""
 
 
 def _missing(inputs: ReportInputs, section: str) -> list[Item]:
@@ -157,6 +165,8 @@ def _task(inputs: ReportInputs) -> list[Item]:
             f"above Proposed-GT's mean final error). Paper: {paper.SIM_TASK_SOURCE}."
         ),
         TextItem(tables.overcut_sentence(inputs.metrics, inputs.params)),
+        TextItem(tables.pairing_note(inputs.metrics)),
+        TextItem(tables.runs_caption(inputs.metrics)),
     ]
     for obj in inputs.objects:
         curves = inputs.curves.get(obj)
@@ -199,9 +209,13 @@ def _task(inputs: ReportInputs) -> list[Item]:
 def _steps(inputs: ReportInputs) -> list[Item]:
     items: list[Item] = [
         TextItem(
-            "Steps each method needs to reach the reference line (a run that never reaches it counts "
-            f"T + 1), paired t-test against Proposed (* p < 0.05). Paper: {paper.REAL_STEPS_SOURCE}."
-        )
+            "Steps each method needs to reach the reference line. A run that never reaches it is "
+            "censored: it counts T + 1, and the table says how many runs reached the line. Two paired tests "
+            "against Proposed (* p < 0.05): the paper's t-test, and a Wilcoxon signed-rank test, which "
+            "only ranks the differences and so stays valid on values censored above every observed one. "
+            f"Paper: {paper.REAL_STEPS_SOURCE}."
+        ),
+        TextItem(tables.runs_caption(inputs.metrics)),
     ]
     if inputs.metrics:
         items.append(
@@ -283,16 +297,15 @@ def _summary(inputs: ReportInputs, comparison: pd.DataFrame) -> list[Item]:
         + (f" and {unknown} cannot be evaluated" if unknown else "")
         + " in this run (see Against the paper).",
     ]
-    stop_penalty = (inputs.params.get("mpc") or {}).get("stop_penalty")
-    if stop_penalty:
+    mpc = inputs.params.get("mpc") or {}
+    if "stop_price" in mpc:
         lines.append(
-            f"Past the paper: the MPC cost adds {float(stop_penalty):g} × the predicted probability of a "
-            "protective stop per step (mpc.stop_penalty; 0 gives the paper's cost). Proposed learns that "
-            "probability beside its CSDM from the same data, stopped steps included; Proposed-GT knows the "
-            "true force limit; Geometric knows none."
+            "Past the paper, Proposed plans with our additions: depths sampled below the current surface "
+            f"(mpc.depth_sampling = {mpc.get('depth_sampling', 'fixed')}), protective stops priced by "
+            f"their expected cost with a safety price of {float(mpc['stop_price']):g} mm² per stop "
+            "(the stop probability is learned beside the CSDM from the same data), and finished parts. "
+            "Proposed-paper runs the same CSDMs with the paper's planner and cost exactly."
         )
-    elif stop_penalty is not None:
-        lines.append("The MPC cost is the paper's (mpc.stop_penalty = 0: no protective-stop term).")
     if failed:
         bad = comparison[comparison["verdict"] == tables.FAILS]
         lines.append("Not holding: " + "; ".join(f"{r.section}: {r.claim}" for r in bad.itertuples()) + ".")
@@ -351,7 +364,11 @@ def build_report(inputs: ReportInputs) -> Report:
             ),
             TableItem("paper-comparison", "Orderings of the paper against this run", comparison),
         ],
+        beyond.PAPER_METHOD_SECTION[0]: beyond.paper_method_items(inputs.metrics, inputs.runs),
+        beyond.IDLE_SECTION[0]: beyond.idle_items(inputs.metrics, inputs.params),
+        beyond.PLANNERS_SECTION[0]: beyond.planners_items(inputs.planners),
         robot.SECTION[0]: robot.robot_items(inputs.robot) + _missing(inputs, robot.SECTION[0]),
+        beyond.ROBUSTNESS_SECTION[0]: beyond.robustness_items(inputs.experiments),
         "settings": [
             TableItem("run", "The run", tables.key_value_table(run_info, "item", "value")),
             TableItem("settings", "params.yaml", tables.settings_table(inputs.params)),

@@ -81,6 +81,18 @@ def _task_claims(obj: str, m: Metrics) -> list[dict[str, str]]:
                 _less(prop, final.get(other)),
             )
         )
+    papers = final.get("Proposed-paper")
+    if papers is not None:
+        for other in ("Geometric", "Random"):
+            out.append(
+                _claim(
+                    section,
+                    f"final error: Proposed-paper (the paper's method exactly) < {other}",
+                    _paper_order(readout, "Proposed", other, "<"),
+                    _pair_text(papers, final.get(other), "<"),
+                    _less(papers, final.get(other)),
+                )
+            )
     limit = paper.PROPOSED_NEAR_GT_FRACTION
     ours_gap = None if gt is None or prop is None or gt == 0 else (prop - gt) / gt
     paper_gap = None

@@ -82,7 +82,9 @@ def _changes(record: Mapping[str, Any]) -> str:
 
 
 def experiments_table(data: Experiments) -> pd.DataFrame:
-    """One row per collected experiment: its group, what it changes, its commit; then the missing."""
+    """One row per experiment: its group, what it changes, its state (collected, or why not:
+    queued, failed, not run), its commit and when it ran."""
+    group_of = {n: g for g, names in data.get("groups", {}).items() for n in names}
     rows = []
     for name, record in data.get("experiments", {}).items():
         rows.append(
@@ -90,12 +92,22 @@ def experiments_table(data: Experiments) -> pd.DataFrame:
                 "experiment": name,
                 "group": record.get("group") or DASH,
                 "changes": _changes(record),
+                "state": "collected",
                 "commit": str(record.get("rev") or DASH)[:7],
                 "created": str(record.get("created") or DASH)[:16],
             }
         )
     for name, why in data.get("missing", {}).items():
-        rows.append({"experiment": name, "group": DASH, "changes": why, "commit": DASH, "created": DASH})
+        rows.append(
+            {
+                "experiment": name,
+                "group": group_of.get(name, DASH),
+                "changes": DASH,
+                "state": str(why),
+                "commit": DASH,
+                "created": DASH,
+            }
+        )
     return pd.DataFrame(rows)
 
 
@@ -126,6 +138,31 @@ def _p_against(data: Experiments, name: str, obj: str, a: str, b: str) -> Any:
     return None if other is None else _stat(data, name, obj, other, "p_value_vs_proposed")
 
 
+def _interval(data: Experiments, name: str, obj: str, method: str) -> tuple[float, float] | None:
+    """The 95 % interval of the mean final shape error: the headline's ``final_ci95_lo/hi``, else
+    the statistics' ``final_shape_error_ci95``; None where neither is there."""
+    lo, hi = (
+        _value(data, name, obj, method, "final_ci95_lo"),
+        _value(data, name, obj, method, "final_ci95_hi"),
+    )
+    if lo is None or hi is None:
+        ci = _stat(data, name, obj, method, "final_shape_error_ci95")
+        lo, hi = (_num(ci[0]), _num(ci[1])) if isinstance(ci, Sequence) and len(ci) == 2 else (None, None)
+    return None if lo is None or hi is None else (lo, hi)
+
+
+def _spread(data: Experiments, name: str, obj: str, a: str, b: str) -> str:
+    """``, p = 0.31`` (paired, where one is Proposed), else ``, 95 % intervals overlap`` (or
+    ``apart``) where both have one, else nothing."""
+    p = _num(_p_against(data, name, obj, a, b))
+    if p is not None:
+        return f", p = {fmt_p(p)}"
+    ia, ib = _interval(data, name, obj, a), _interval(data, name, obj, b)
+    if ia is None or ib is None:
+        return ""
+    return f", 95 % intervals {'overlap' if ia[0] <= ib[1] and ib[0] <= ia[1] else 'apart'}"
+
+
 def _pairs(methods: Sequence[str]) -> list[tuple[str, str]]:
     """Every pair with Proposed in it (every pair when there is no Proposed)."""
     pairs = list(combinations(methods, 2))
@@ -144,8 +181,9 @@ def orderings(
     One sentence per simulated object and pair of methods (by default every pair with Proposed):
     ``A: Proposed < Geometric holds in every cell (default, stiff-0.7 and limit-35N).`` or ``A:
     Proposed-GT < Proposed on the default cell flips in limit-35N (0.95 vs 0.91, p = 0.31); holds in
-    stiff-0.7.`` The paired p-value against Proposed is given where the experiment has it. Empty
-    when no alternative cell has run.
+    stiff-0.7.`` Beside a flip of the final shape error: the paired p-value against Proposed where
+    the experiment has it, else whether the two 95 % intervals overlap. Empty when no alternative
+    cell has run.
     """
     cells = [n for g in groups for n in present(data, g)]
     if not cells or DEFAULT not in data.get("experiments", {}):
@@ -169,8 +207,9 @@ def orderings(
                 elif x < y:
                     holds.append(name)
                 else:
-                    p = _num(_p_against(data, name, obj, lo, hi))
-                    detail = f"{fmt(x)} vs {fmt(y)}" + ("" if p is None else f", p = {fmt_p(p)}")
+                    detail = (
+                        f"{fmt(x)} vs {fmt(y)}{_spread(data, name, obj, lo, hi) if key == 'final' else ''}"
+                    )
                     (flips if x > y else ties).append(f"{name} ({detail})")
             order = f"{obj}: {lo} < {hi}"
             if not flips and not ties and not unmeasured:
@@ -192,7 +231,8 @@ def orderings(
 def runs30_table(data: Experiments, name: str | None = None) -> pd.DataFrame:
     """The default run (the paper's 6 runs per method) beside the statistics experiment
     (``name``, default the first of group ``statistics`` that has run): runs, final shape error
-    (mean ± std), paired t-test and Wilcoxon p against Proposed, steps to the reference line.
+    (mean ± std, 95 % interval), paired t-test and Wilcoxon p against Proposed, steps to the
+    reference line.
     Empty when it has not run."""
     chosen = name if name is not None else next(iter(present(data, "statistics")), None)
     if chosen is None or chosen not in data.get("experiments", {}) or DEFAULT not in data["experiments"]:
@@ -209,6 +249,10 @@ def runs30_table(data: Experiments, name: str | None = None) -> pd.DataFrame:
                 row[f"{run}: runs"] = fmt(_stat(data, run, obj, method, "runs"))
                 row[f"{run}: final [mm²]"] = fmt_pm(
                     mean, _stat(data, run, obj, method, "final_shape_error_std")
+                )
+                interval = _interval(data, run, obj, method)
+                row[f"{run}: 95 % CI"] = (
+                    DASH if interval is None else f"[{fmt(interval[0])}, {fmt(interval[1])}]"
                 )
                 row[f"{run}: p vs Proposed"] = fmt_p(_stat(data, run, obj, method, "p_value_vs_proposed"))
                 row[f"{run}: Wilcoxon p"] = fmt_p(

@@ -23,11 +23,15 @@ METHOD_COLORS: dict[str, str] = {
     "Random": "#7f7f7f",
     "Geometric": "#2ca02c",
     "Proposed": "#d62728",
+    "Proposed-paper": "#ff9896",
     "Proposed-2in": "#f28e2b",
     "Proposed-GT": "#1f77b4",
     "DirectReg-S": "#9467bd",
     "DirectReg-M": "#8c564b",
     "DirectReg-L": "#e377c2",
+    "DirectReg-A": "#c5b0d5",
+    "DirectReg-AB": "#c49c94",
+    "DirectReg-AC": "#f7b6d2",
     "MFRL-SAC": "#bcbd22",
 }
 """One colour per method, the same in every figure; the order is the report's method order."""

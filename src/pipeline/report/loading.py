@@ -31,6 +31,7 @@ from pipeline.report.readers import (
     RUN_COLUMNS,
     read_curves,
     read_first_actions,
+    read_json_object,
     read_learning,
     read_lock_stages,
     read_metrics,
@@ -182,6 +183,8 @@ def load_inputs(
         base_top = float(base) if isinstance(base, (int, float)) else None
         to_render[obj] = {m: (c, target, base_top) for m, c in found.items()}
 
+    planners = ld.optional(reports_dir / "metrics" / "planners.json", read_json_object, "planners", "")
+    experiments = ld.optional(reports_dir / "experiments.json", read_json_object, "robustness", "")
     timings = ld.optional(reports_dir / "timings", read_timings, "timings", "stage times not recorded")
     stages = ld.optional(lock, read_lock_stages, "timings", "")
     inputs = ReportInputs(
@@ -200,6 +203,8 @@ def load_inputs(
         steps=mb.steps,
         inputs=ld.seen,
         missing=ld.missing,
+        planners=planners,
+        experiments=experiments,
     )
     return inputs, to_render
 

@@ -124,39 +124,60 @@ def planners_table(data: Mapping[str, Any]) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=[*columns, "s / plan"])
 
 
+def _interval(entry: Mapping[str, Any]) -> tuple[float, float] | None:
+    ci = entry.get("final_shape_error_ci95")
+    if not isinstance(ci, (list, tuple)) or len(ci) != 2:
+        return None
+    lo, hi = _num(ci[0]), _num(ci[1])
+    return None if lo is None or hi is None else (lo, hi)
+
+
+ZOOM_ABOVE = 0.05
+"""The figure's right panel shows final errors up to this fraction above the reference level."""
+
+
 def planners_figure(data: Mapping[str, Any]) -> bytes:
     """PNG: mean final shape error against K (log2 axis), one line per planner and sampling
-    with its 95 % bootstrap band, the paper planner's level at its largest K dashed."""
-    fig = Figure(figsize=(6.8, 4.2), layout="constrained")
-    ax = fig.subplots()
-    budgets: set[int] = set()
-    for s in series(data):
-        ks = np.array(s.budgets, dtype=np.float64)
-        means = np.array([np.nan if s.mean(k) is None else s.mean(k) for k in s.budgets], dtype=np.float64)
-        lo, hi = means.copy(), means.copy()
-        for i, e in enumerate(s.entries):
-            ci = e.get("final_shape_error_ci95")
-            if isinstance(ci, (list, tuple)) and len(ci) == 2 and None not in ci:
-                lo[i], hi[i] = float(ci[0]), float(ci[1])
-        ls, marker = SAMPLING_STYLES.get(s.sampling, ("-", "o"))
-        color = PLANNER_COLORS.get(s.planner, "#8c564b")
-        ax.plot(ks, means, color=color, ls=ls, marker=marker, ms=4, lw=1.6, label=s.label)
-        ax.fill_between(ks, lo, hi, color=color, alpha=0.12, lw=0)
-        budgets.update(s.budgets)
+    with its 95 % bootstrap band, the paper planner's level at its largest K dashed; the left
+    panel shows everything, the right one the range up to :data:`ZOOM_ABOVE` above that level."""
+    fig = Figure(figsize=(10.0, 4.2), layout="constrained")
+    axes = fig.subplots(1, 2)
+    budgets = sorted({k for s in series(data) for k in s.budgets})
     ref = reference(data)
-    if ref is not None:
-        ax.axhline(ref[1], color="black", ls="--", lw=1.1, label=f"random shooting (fixed), K = {ref[0]}")
-    ax.set_xscale("log", base=2)
-    if budgets:
-        ticks = sorted(budgets)
-        ax.set_xticks(ticks, [str(k) for k in ticks])
-        ax.minorticks_off()
+    lowest = np.inf
+    for ax in axes:
+        for s in series(data):
+            ks = np.array(s.budgets, dtype=np.float64)
+            means = np.array([np.nan if (m := s.mean(k)) is None else m for k in s.budgets])
+            lo, hi = means.copy(), means.copy()
+            for i, e in enumerate(s.entries):
+                ci = _interval(e)
+                if ci is not None:
+                    lo[i], hi[i] = ci
+            ls, marker = SAMPLING_STYLES.get(s.sampling, ("-", "o"))
+            color = PLANNER_COLORS.get(s.planner, "#8c564b")
+            lw = 2.4 if (s.planner, s.sampling) == PAPER else 1.5
+            ax.plot(ks, means, color=color, ls=ls, marker=marker, ms=4, lw=lw, label=s.label)
+            ax.fill_between(ks, lo, hi, color=color, alpha=0.12, lw=0)
+            if np.isfinite(lo).any():
+                lowest = min(lowest, float(np.nanmin(lo)))
+        if ref is not None:
+            ax.axhline(ref[1], color="black", ls="--", lw=1.1, label=f"random shooting (fixed), K = {ref[0]}")
+        ax.set_xscale("log", base=2)
+        if budgets:
+            ax.set_xticks(budgets, [str(k) for k in budgets])
+            ax.minorticks_off()
+        ax.set(xlabel="sample budget K (candidate sequences per plan)", ylabel=f"final {ERROR_LABEL}")
+        ax.grid(alpha=0.3)
     runs = data.get("settings", {}).get("runs")
     band = f"mean and 95 % bootstrap interval of {runs} runs" if runs else "mean and 95 % bootstrap interval"
-    ax.set(xlabel="sample budget K (candidate sequences per plan)", ylabel=f"final {ERROR_LABEL}")
-    ax.set_title(f"Planners by budget, Proposed-GT's model ({band})", fontsize=10)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, ncol=2)
+    fig.suptitle(f"Planners by budget on Proposed-GT's model: {band}", fontsize=10)
+    axes[0].set_title("Every planner and depth sampling", fontsize=9)
+    axes[0].legend(fontsize=7, ncol=2)
+    if ref is not None and np.isfinite(lowest):
+        top = ref[1] * (1.0 + ZOOM_ABOVE)
+        axes[1].set_ylim(min(lowest, ref[1]) - 0.1 * (top - min(lowest, ref[1])), top)
+        axes[1].set_title(f"Near the reference (up to {100 * ZOOM_ABOVE:g} % above it)", fontsize=9)
     return to_png(fig)
 
 
@@ -187,12 +208,21 @@ def _who_reaches_first(all_series: list[Series], k_ref: int, level: float) -> st
     reaching.sort(key=lambda t: (t[0], t[1]))
     k, m, first = reaching[0]
     fewer = f", {k_ref / k:.3g} times fewer samples" if k < k_ref else ""
-    text = f"{first.label} reaches that final error at the smallest budget: K = {k} ({m:.4g} mm²{fewer})."
+    text = f"The smallest budget that reaches that final error is K = {k}, by {first.label}"
+    text += f" ({m:.4g} mm²{fewer})."
     others = [f"{s.label} at K = {ko}" for ko, _, s in reaching[1:] if ko < k_ref]
     return text + (f" Also below K = {k_ref}: {', '.join(others)}." if others else "")
 
 
-def _goal(all_series: list[Series], k_goal: int, level: float) -> str:
+def _within(value: float, ci: tuple[float, float] | None) -> str:
+    """``, inside (outside) the reference's 95 % interval [lo, hi]``; nothing without one."""
+    if ci is None:
+        return ""
+    where = "inside" if ci[0] <= value <= ci[1] else "outside"
+    return f", {where} the reference's 95 % interval [{ci[0]:.4g}, {ci[1]:.4g}]"
+
+
+def _goal(all_series: list[Series], k_goal: int, level: float, ci: tuple[float, float] | None) -> str:
     """Whether any series reaches ``level`` at some K <= ``k_goal``, else the closest at ``k_goal``."""
     goal = f"The goal, the reference's final error with {GOAL_FACTOR} times fewer samples (K ≤ {k_goal}),"
     met = [
@@ -205,10 +235,12 @@ def _goal(all_series: list[Series], k_goal: int, level: float) -> str:
         return f"{goal} is not evaluable: no planner has a result at K = {k_goal}."
     m, s = min(at_goal, key=lambda t: t[0])
     closest = f"the closest at K = {k_goal} is {s.label} at {m:.4g} mm², {_relative(m, level)} it"
-    return f"{goal} is not met: {closest}."
+    return f"{goal} is not met: {closest}{_within(m, ci)}."
 
 
-def _surface_at(all_series: list[Series], k_goal: int, k_ref: int, level: float) -> str:
+def _surface_at(
+    all_series: list[Series], k_goal: int, k_ref: int, level: float, ci: tuple[float, float] | None
+) -> str:
     """How close random shooting with ``surface`` sampling at ``k_goal`` comes to ``level``."""
     surface = _find(all_series, "random_shooting", "surface")
     entry = None if surface is None else surface.entry(k_goal)
@@ -220,7 +252,8 @@ def _surface_at(all_series: list[Series], k_goal: int, k_ref: int, level: float)
     verdict = "reaches it" if m <= level else "does not reach it"
     return (
         f"Random shooting with surface sampling at K = {k_goal} ends at {m:.4g}{spread} mm², "
-        f"{_relative(m, level)} fixed sampling at K = {k_ref} ({level:.4g} mm²): it {verdict}."
+        f"{_relative(m, level)} fixed sampling at K = {k_ref} ({level:.4g} mm²{_within(m, ci)}): "
+        f"it {verdict}."
     )
 
 
@@ -248,6 +281,9 @@ def planners_findings(data: Mapping[str, Any]) -> list[str]:
             f"No budget of K ≤ {k_ref / GOAL_FACTOR:g} was run: the {GOAL_FACTOR}x goal is not evaluable."
         )
         return out
-    out.append(_goal(all_series, small[-1], level))
-    out.append(_surface_at(all_series, small[-1], k_ref, level))
+    paper = _find(all_series, *PAPER)
+    entry = None if paper is None else paper.entry(k_ref)
+    ci = None if entry is None else _interval(entry)
+    out.append(_goal(all_series, small[-1], level, ci))
+    out.append(_surface_at(all_series, small[-1], k_ref, level, ci))
     return out

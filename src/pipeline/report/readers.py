@@ -46,6 +46,14 @@ def _read_json(path: Path) -> Any:
         raise InputError(f"cannot be read ({exc.strerror})", path) from None
 
 
+def read_json_object(path: Path) -> dict[str, Any]:
+    """A JSON file holding one object (``reports/metrics/planners.json``, ``reports/experiments.json``)."""
+    data = _read_json(path)
+    if not isinstance(data, dict):
+        raise InputError("expected a JSON object", path)
+    return data
+
+
 def read_metrics(path: Path, reference_may_be_null: bool = False) -> dict[str, Any]:
     """``reports/metrics/<obj>.json``: method entries with :data:`METRIC_KEYS`, and ``reference_line``
     (a number; or null, with ``reference_may_be_null``)."""

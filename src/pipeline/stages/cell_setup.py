@@ -157,10 +157,9 @@ def cell_planner(
     from pipeline.algorithms.next_cut import CellTargets
     from pipeline.geometry import chamfer
     from pipeline.planning.mpc import MPC
-    from pipeline.planning.optimizers import make_optimizer
     from pipeline.planning.rollout import RolloutEvaluator
     from pipeline.sim.scanner import visible_cloud
-    from pipeline.stages.shared import planner_options
+    from pipeline.stages.shared import make_optimizer_from, planner_options
 
     try:
         visible = visible_cloud(meshes.target, scanner, n_points)
@@ -177,9 +176,7 @@ def cell_planner(
         stop_price=mpc_cfg.stop_price,
         overcut_target=obj.target,
     )
-    optimizer = make_optimizer(
-        mpc_cfg.optimizer, mpc_cfg.n_samples, mpc_cfg.cem_iterations, mpc_cfg.cem_elite_frac
-    )
+    optimizer = make_optimizer_from(mpc_cfg)
     # A cell's session runs its T steps: `grind plan` reports a finished part itself.
     mpc = MPC(
         evaluator, optimizer, obj.lower, obj.upper, mpc_cfg.horizon, alpha, beta, targets.reference_error,

@@ -1,7 +1,8 @@
 """``grind evaluate``: every method on the training object from the same initial shape.
 
-Proposed and Proposed-paper (the paper's planner and cost, beside our additions) use the last
-two episodes' CSDM of each seed (6 runs); Random, Geometric and Proposed-GT run 6 times too; run r of every method meets the same simulator noise. Writes
+Proposed, Proposed-surface (depths sampled from the surface) and Proposed-paper (the paper's
+planner and cost) use the last two episodes' CSDM of each seed (6 runs); Random, Geometric and
+Proposed-GT run 6 times too; run r of every method meets the same simulator noise. Writes
 ``reports/metrics/<object>.json`` (``dvc metrics show``), the mean/std curves as CSV
 (``dvc plots show``) and every step of every run as parquet (for the report). Each (method,
 run) is one MLflow run, open while its episode runs, its shape error logged step by step.
@@ -59,6 +60,10 @@ run) for as long as its episode runs, and gives the :data:`LogMetric` into it.""
 def no_record(method: str, r: int) -> Iterator[LogMetric]:
     """An :data:`EpisodeRecord` that keeps nothing (the default, for tests and notebooks)."""
     yield lambda name, value, step: None
+
+
+LEARNED = ("Proposed", "Proposed-surface", "Proposed-paper")
+"""The methods that plan with the CSDMs learned by MBRL (they differ only in the planner)."""
 
 
 def all_methods() -> tuple[str, ...]:
@@ -178,12 +183,14 @@ def build_policies(
             policies[m] = [MPCPolicy(m, own, ZeroDeviation())] * runs
         elif m == "Proposed-GT":
             policies[m] = [MPCPolicy(m, own, TrueDeviation(sim_cfg))] * runs
-        elif m in ("Proposed", "Proposed-paper"):
+        elif m in LEARNED:
             if len(csdms) != runs:
                 raise InputError(f"{m} needs {runs} CSDMs, found {len(csdms)}")
-            paper = m == "Proposed-paper"
+            paper, sampling = m == "Proposed-paper", ("surface" if m == "Proposed-surface" else None)
             policies[m] = [
-                MPCPolicy(m, make_mpc(mpc_cfg, obj, alpha, c.reference_error, evaluator, paper), c.model)
+                MPCPolicy(
+                    m, make_mpc(mpc_cfg, obj, alpha, c.reference_error, evaluator, paper, sampling), c.model
+                )
                 for c in csdms
             ]
     return policies
@@ -246,9 +253,9 @@ def evaluate_object(
                 episodes[method].append(e)
                 done += steps
     learned = max((c.data_steps for c in csdms), default=0)
-    data_steps = {"Proposed": learned, "Proposed-paper": learned}
+    data_steps = dict.fromkeys(LEARNED, learned)
     metrics, curves, table = summarize(
-        episodes, margin, data_steps, overcut_tolerance_mm=overcut_tolerance_mm
+        episodes, margin, data_steps, overcut_tolerance_mm=overcut_tolerance_mm, seed=seed
     )
     metrics["object"] = obj.name
     metrics["initial_shape_error"] = float(episodes[methods[0]][0].errors[0])
@@ -271,6 +278,7 @@ def first_actions(
         for m in chosen:
             for i in range(n):
                 policy = policies[m][i % len(policies[m])]
+                policy.reset()  # independent plannings: no warm start from the last one
                 a = policy.act(obj.initial, np.random.default_rng([seed, 7, i])).action
                 rows.append({"method": m, "roll": a[0], "pitch": a[1], "z": a[2]})
                 bar.advance(task)
@@ -359,7 +367,15 @@ def command(
     sim_cfg = load_section(params, "sim", ResistanceModel)
     obj = load_prepared(clouds_dir, cfg.object)
     per_seed = max(1, cfg.runs // len(mbrl_cfg.seeds))
-    learned = {"Proposed", "Proposed-paper"} & set(cfg.methods)
+    learned = set(LEARNED) & set(cfg.methods)
+    if learned and (cfg.runs % len(mbrl_cfg.seeds) or per_seed > mbrl_cfg.n_episodes):
+        raise InputError(
+            f"evaluate.runs = {cfg.runs} must be a multiple of the {len(mbrl_cfg.seeds)} seeds of "
+            f"mbrl.seeds and at most {len(mbrl_cfg.seeds)} x mbrl.n_episodes = "
+            f"{len(mbrl_cfg.seeds) * mbrl_cfg.n_episodes} "
+            "(Proposed uses the last runs / seeds episodes' CSDMs of each seed)",
+            params,
+        )
     csdms = load_trained(models_dir, mbrl_cfg.seeds, cfg.alpha, per_seed) if learned else []
     config = {
         "evaluate": as_dict(cfg),

@@ -8,8 +8,8 @@ of ``dvc exp run`` with a few params changed, in three groups:
     the stop model's regularisation and the MPC's penalties were chosen on the default cell,
     so the robustness table asks which orderings of the methods survive on the others.
 ``softer``
-    a softer cell with a lower force limit, with the stop-aware cost and with the paper's
-    (``mpc.stop_penalty: 0``): the first MBRL episode's behaviour before and after the stop model.
+    a softer robot with a lower force limit, where the first MBRL episodes meet the protective
+    stop more often: the first episode's shape error and stops beside the default cell's.
 ``statistics``
     the default cell with 30 runs per method instead of the paper's 6.
 
@@ -44,6 +44,7 @@ STATISTICS_KEYS = (
     "runs",
     "final_shape_error_mean",
     "final_shape_error_std",
+    "final_shape_error_ci95",
     "steps_to_reference_mean",
     "steps_to_reference_std",
     "reached_reference",
@@ -67,7 +68,7 @@ class RobustnessConfig:
     cells: dict[str, dict[str, Any]] = field(default_factory=dict)
     """Alternative simulation cells: the robustness table and the orderings across cells."""
     softer: dict[str, dict[str, Any]] = field(default_factory=dict)
-    """The softer cell (with and without the stop-aware cost): MBRL's first episode."""
+    """A softer cell with a lower force limit: MBRL's first episode."""
     statistics: dict[str, dict[str, Any]] = field(default_factory=dict)
     """The default cell with more runs per method."""
 
@@ -408,14 +409,34 @@ def collect_experiments(
 
 
 def mismatches(collected: Mapping[str, Any]) -> list[str]:
-    """One line per experiment whose params differ from what params.yaml configures for it."""
+    """One line per experiment whose params differ from what params.yaml configures for it, or
+    that derives from another commit than the default run."""
     lines = []
+    default = collected["experiments"].get("default", {}).get("rev")
     for name, record in collected["experiments"].items():
+        if default is not None and name != "default" and record["baseline"] != default:
+            lines.append(f"{name}: derives from {record['baseline'][:7]}, the default run is {default[:7]}")
         for key, wanted in record.get("configured", {}).items():
             got = record["overrides"].get(key)
             if got != wanted:
                 lines.append(f"{name}: {key} is {got!r} in the experiment, {wanted!r} in params.yaml")
     return lines
+
+
+def params_differ_from_head(params: Path) -> bool:
+    """Whether the params file is committed and changed since (``git status``; False outside git)."""
+    try:
+        proc = subprocess.run(
+            ["git", "status", "--porcelain", "--", params.name],
+            cwd=params.resolve().parent,
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+    except FileNotFoundError:
+        return False
+    status = proc.stdout.strip()
+    return proc.returncode == 0 and bool(status) and not status.startswith("??")
 
 
 def git_reader(root: Path) -> ReadFile:
@@ -470,10 +491,15 @@ def command(
         chosen = [n.strip() for n in names.split(",") if n.strip()]
         from pipeline.config import read_params
 
+        if params_differ_from_head(params):
+            console.print(
+                f"experiments: warning: {params} differs from the last commit; a queued experiment "
+                "runs the workspace's params and code with its own settings on top"
+            )
         for cmd in queue_commands(cfg, read_params(params), chosen):
-            print(shlex.join(cmd))
+            print(shlex.join(cmd), flush=True)
             if not dry_run:
-                run_dvc(cmd, cwd=root)
+                console.print(f"  {_last_line(run_dvc(cmd, cwd=root))}")
         if not dry_run:
             console.print("experiments: queued; run them with `dvc queue start -j 1`")
         return

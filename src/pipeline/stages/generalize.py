@@ -18,6 +18,7 @@ from pipeline.config import as_dict, check_range, load_section
 from pipeline.constants import OVERCUT_TOLERANCE_MM
 from pipeline.stages.common import TIMING_HELP, fail_cleanly, records_time
 from pipeline.stages.evaluate import (
+    LEARNED,
     all_methods,
     evaluate_object,
     load_trained,
@@ -98,7 +99,7 @@ def command(
     objects = [load_prepared(clouds_dir, name) for name in (object_names or cfg.objects)]
     runs = cfg.runs_per_model * len(mbrl_cfg.seeds)
     csdms = []
-    if {"Proposed", "Proposed-paper"} & set(cfg.methods):
+    if set(LEARNED) & set(cfg.methods):
         finals = load_trained(models_dir, mbrl_cfg.seeds, cfg.alpha, 1)
         csdms = [c for c in finals for _ in range(cfg.runs_per_model)]
     config = {

@@ -7,6 +7,9 @@ depths) and budget K, ``runs`` episodes of T steps on one object; run ``r`` of e
 combination meets the same simulator noise and starts its planner from the same seed (common
 random numbers, so the comparison across K and planners is paired). Each episode builds its
 own MPC, so no optimizer state (iCEM's shifted elites, MPPI's shifted mean) crosses episodes.
+Every combination keeps the ``mpc`` section's cost (stop price, finish rule), so
+``random_shooting@fixed`` is the paper's optimizer and sampling, not the paper's whole
+planner (that is ``make_mpc(..., paper=True)``).
 
 Writes ``{planner: {K: {final_shape_error_mean, _std, _ci95, runs, seconds_per_plan_mean,
 finals}}, "settings": {...}}``: the planner's plain name holds its runs under
@@ -37,10 +40,6 @@ PLANNERS = ("random_shooting", "cem", "icem", "mppi")
 """The optimizers compared (:data:`pipeline.planning.optimizers.OPTIMIZERS`)."""
 SAMPLINGS = ("fixed", "surface")
 """Depth samplings (:data:`pipeline.planning.mpc.DEPTH_SAMPLINGS`)."""
-PAPER_PLANNER = "random_shooting@fixed"
-"""The paper's planner: random shooting over z, the reference of every comparison."""
-CI_LEVEL = 0.95
-BOOTSTRAP_RESAMPLES = 2000
 
 
 @dataclass(frozen=True)
@@ -68,8 +67,8 @@ class PlannersConfig:
             raise ValueError(
                 "planners.budgets, planners.planners and planners.depth_samplings must not be empty"
             )
-        for k in self.budgets:
-            check_range("planners.budgets[]", k, 2, 1_000_000)
+        for i, k in enumerate(self.budgets):
+            check_range(f"planners.budgets[{i}]", k, 2, 1_000_000)
         if len(set(self.budgets)) != len(self.budgets):
             raise ValueError(f"planners.budgets must not repeat, got {list(self.budgets)}")
         bad = [s for s in self.depth_samplings if s not in SAMPLINGS]
@@ -106,25 +105,11 @@ def result_key(planner: str, sampling: str, default_sampling: str) -> str:
     return planner if sampling == default_sampling else f"{planner}@{sampling}"
 
 
-def bootstrap_ci(
-    values: np.ndarray,
-    rng: np.random.Generator,
-    n_resamples: int = BOOTSTRAP_RESAMPLES,
-    level: float = CI_LEVEL,
-) -> tuple[float, float] | None:
-    """Percentile bootstrap interval of the mean of the finite ``values`` ``(n,)``; None below 2."""
-    x = np.asarray(values, dtype=np.float64)
-    x = x[np.isfinite(x)]
-    if x.size < 2:
-        return None
-    means = x[rng.integers(0, x.size, (n_resamples, x.size))].mean(axis=1)
-    tail = 100.0 * (1.0 - level) / 2.0
-    lo, hi = np.percentile(means, [tail, 100.0 - tail])
-    return float(lo), float(hi)
-
-
 def summarize_finals(finals: np.ndarray, seconds_per_plan: float, rng: np.random.Generator) -> dict[str, Any]:
-    """One (planner, K) entry from its runs' final shape errors ``(runs,)``."""
+    """One (planner, K) entry from its runs' final shape errors ``(runs,)``; ``rng`` draws the
+    bootstrap of the mean's 95 % interval (:func:`pipeline.algorithms.statistics.bootstrap_ci`)."""
+    from pipeline.algorithms.statistics import bootstrap_ci
+
     x = np.asarray(finals, dtype=np.float64)
     ok = x[np.isfinite(x)]
     ci = bootstrap_ci(x, rng)
@@ -170,6 +155,7 @@ def compare_planners(
     Run ``r`` meets simulator noise ``[seed, r]`` and plans from ``[seed, r, 1]`` whatever the
     planner. ``on_episode(key, K, r, final_error)`` is called as each episode ends.
     """
+    from pipeline.algorithms import statistics
     from pipeline.algorithms.episode import run_episode
     from pipeline.algorithms.policies import MPCPolicy
     from pipeline.models.deviation import TrueDeviation
@@ -177,7 +163,6 @@ def compare_planners(
 
     evaluator = make_evaluator(mpc_cfg, obj)
     deviation = TrueDeviation(sim_cfg)
-    summary_rng = np.random.default_rng([cfg.seed, 2])
     out: dict[str, Any] = {
         "settings": {
             "object": obj.name,
@@ -207,7 +192,8 @@ def compare_planners(
                 seconds, plans = seconds + policy.seconds, plans + policy.calls
                 if on_episode is not None:
                     on_episode(key, k, r, finals[-1])
-            out[key][str(k)] = summarize_finals(np.asarray(finals), seconds / max(plans, 1), summary_rng)
+            ci_rng = statistics.ci_rng(cfg.seed, key, str(k))  # independent of the order of the runs
+            out[key][str(k)] = summarize_finals(np.asarray(finals), seconds / max(plans, 1), ci_rng)
     return out
 
 

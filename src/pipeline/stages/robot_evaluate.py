@@ -16,7 +16,6 @@ MLflow run, open while its session is ground, recorded and ingested.
 from __future__ import annotations
 
 import copy
-
 import json
 import time
 from pathlib import Path

@@ -23,6 +23,7 @@ from pipeline.types import Cloud, FloatArray
 
 if TYPE_CHECKING:
     from pipeline.planning.mpc import MPC
+    from pipeline.planning.optimizers import Optimizer
     from pipeline.planning.rollout import RolloutEvaluator
     from pipeline.sim.resistance import ResistanceModel
     from pipeline.sim.simulator import GrindingSimulator
@@ -43,12 +44,16 @@ class MPCConfig:
     stop_price: float = 1.0
     """Safety price of one protective stop, in units of the shape error (mm^2; ours). A rollout
     step costs ``P(stop)`` x (the stopped outcome's shape error + this) + ``(1 - P)`` x the cut's."""
-    depth_sampling: str = "surface"
+    depth_sampling: str = "fixed"
     """``fixed``: a candidate's third component is z, drawn from the object's z range (the
-    paper); ``surface`` (ours): it is the depth below the current or predicted shape's highest
-    point along the plane normal, drawn from ``depth_range_mm``, so every plane touches material."""
-    depth_range_mm: tuple[float, float] = (0.05, 8.0)
-    """``surface`` only: the range of the sampled depth below the shape's highest point, mm."""
+    paper); ``surface`` (ours): a fraction of the way from the current or predicted shape's
+    highest point along the plane normal down to ``depth_margin_mm`` below the target's, so
+    every plane touches material and none is drawn where it can only over-cut."""
+    depth_margin_mm: float = 0.5
+    """``surface`` only: how far below the target's highest point along the normal a plane may
+    be commanded, mm, as ``prepare.z_margin_mm`` extends the fixed range below the deepest plane
+    touching the target. 3 mm (the largest deviation below the default cell's force limit) drew
+    two thirds of the late candidates where they over-cut, and ended 10 % higher (Proposed-GT)."""
     finish_improvement_mm2: float = 0.002
     """The part is finished when no candidate lowers the predicted shape error by more (mm^2)."""
     beta: float = 0.0
@@ -89,9 +94,7 @@ class MPCConfig:
         check_range("mpc.stop_price", self.stop_price, 0.0)
         if self.depth_sampling not in ("fixed", "surface"):
             raise ValueError(f"mpc.depth_sampling must be fixed or surface, got {self.depth_sampling!r}")
-        lo, hi = self.depth_range_mm
-        check_range("mpc.depth_range_mm[0]", lo, 0.0)
-        check_range("mpc.depth_range_mm[1]", hi, lo + 1e-6)
+        check_range("mpc.depth_margin_mm", self.depth_margin_mm, 0.0, 100.0)
         check_range("mpc.finish_improvement_mm2", self.finish_improvement_mm2, 0.0)
         check_range("mpc.cem_iterations", self.cem_iterations, 1, 100)
         check_range("mpc.cem_elite_frac", self.cem_elite_frac, 1e-6, 1.0)
@@ -187,18 +190,34 @@ def make_evaluator(cfg: MPCConfig, obj: PreparedObject) -> RolloutEvaluator:
     return RolloutEvaluator(obj.target, cfg.overcut_penalty, cfg.backend, stop_price=cfg.stop_price)
 
 
-def planner_options(cfg: MPCConfig, paper: bool = False, finish: bool = True) -> dict[str, Any]:
+def planner_options(
+    cfg: MPCConfig, paper: bool = False, finish: bool = True, sampling: str | None = None
+) -> dict[str, Any]:
     """The MPC's keyword options from the ``mpc`` section; ``paper``: the paper's planner and
     cost exactly (z from the fixed range, no stop term, never finished), whatever the section
-    says; ``finish=False``: never call a part finished (a cell's session runs its T steps)."""
+    says; ``finish=False``: never call a part finished (a cell's session runs its T steps);
+    ``sampling``: this depth sampling instead of the section's."""
     if paper:
         return {"depth_sampling": "fixed", "price_stops": False, "finish_improvement": None}
     return {
-        "depth_sampling": cfg.depth_sampling,
-        "depth_range": tuple(cfg.depth_range_mm),
+        "depth_sampling": sampling or cfg.depth_sampling,
+        "depth_margin": cfg.depth_margin_mm,
         "price_stops": True,
         "finish_improvement": cfg.finish_improvement_mm2 if finish else None,
     }
+
+
+def make_optimizer_from(cfg: MPCConfig, paper: bool = False) -> Optimizer:
+    """The ``mpc`` section's optimizer at its budget; ``paper``: random shooting (the paper's)."""
+    from pipeline.planning.optimizers import make_optimizer
+
+    return make_optimizer(
+        "random_shooting" if paper else cfg.optimizer, cfg.n_samples, cfg.cem_iterations, cfg.cem_elite_frac,
+        icem_iterations=cfg.icem_iterations, icem_elite_frac=cfg.icem_elite_frac,
+        icem_keep_elites_frac=cfg.icem_keep_elites_frac, icem_noise_beta=cfg.icem_noise_beta,
+        icem_decay=cfg.icem_decay, mppi_iterations=cfg.mppi_iterations,
+        mppi_temperature=cfg.mppi_temperature, mppi_noise_std_frac=cfg.mppi_noise_std_frac,
+    )  # fmt: skip
 
 
 def make_mpc(
@@ -208,23 +227,17 @@ def make_mpc(
     reference_error: float,
     evaluator: RolloutEvaluator | None = None,
     paper: bool = False,
+    sampling: str | None = None,
 ) -> MPC:
     """The MPC for an object; ``reference_error`` is d_CD(s_L_init, s_L_target) of the CSDM's
-    shape; ``paper``: the paper's planner and cost (:func:`planner_options`)."""
+    shape; ``paper``: the paper's planner and cost (:func:`planner_options`, random shooting);
+    ``sampling``: a depth sampling other than the section's."""
     from pipeline.planning.mpc import MPC
-    from pipeline.planning.optimizers import make_optimizer
 
-    optimizer = make_optimizer(
-        cfg.optimizer, cfg.n_samples, cfg.cem_iterations, cfg.cem_elite_frac,
-        icem_iterations=cfg.icem_iterations, icem_elite_frac=cfg.icem_elite_frac,
-        icem_keep_elites_frac=cfg.icem_keep_elites_frac, icem_noise_beta=cfg.icem_noise_beta,
-        icem_decay=cfg.icem_decay, mppi_iterations=cfg.mppi_iterations,
-        mppi_temperature=cfg.mppi_temperature, mppi_noise_std_frac=cfg.mppi_noise_std_frac,
-    )  # fmt: skip
     ev = evaluator or make_evaluator(cfg, obj)
     return MPC(
-        ev, optimizer, obj.lower, obj.upper, cfg.horizon, alpha, cfg.beta, reference_error,
-        **planner_options(cfg, paper),
+        ev, make_optimizer_from(cfg, paper), obj.lower, obj.upper, cfg.horizon, alpha, cfg.beta,
+        reference_error, **planner_options(cfg, paper, sampling=sampling),
     )  # fmt: skip
 
 

@@ -104,6 +104,7 @@ def _rollout_worker(
     next_frames: FloatArray,
     next_offsets: FloatArray,
     next_depth: bool,
+    next_floor: FloatArray,
     tol: float,
     chamfer: FloatArray,
     overcut: FloatArray,
@@ -347,11 +348,11 @@ def _rollout_worker(
 
             if with_next:
                 frame, z_next, out = next_frames[k], next_offsets[k], features[k]
-                if next_depth:  # a depth below the cut cloud's highest point along the normal
+                if next_depth:  # a fraction of the way from the cut cloud's top down to the floor
                     top = cloud_support(
                         frame[2, 0], frame[2, 1], frame[2, 2], s_pts, slot, rows, m, s_start, s_lo, s_hi
                     )
-                    z_next = top - z_next
+                    z_next = top - z_next * max(top - next_floor[k], 0.0)
                 next_z[k] = z_next
                 features_of(frame, z_next, tol, s_pts, slot, rows, m, s_start, s_lo, s_hi, out)
 
@@ -380,6 +381,7 @@ def rollout_step(
     tol: float,
     workers: int,
     next_depth: bool = False,
+    next_floor: FloatArray | None = None,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """One CSAM step of K candidates: cut, score, and the features of the next plane.
 
@@ -393,8 +395,10 @@ def rollout_step(
     next_frames : (K, 3, 3) float, or (0, 3, 3) at the last step
         Rows ``e1, e2, n`` of the next commanded planes.
     next_offsets : (K,) or (0,) float
-        The next commanded planes' offsets z or, with ``next_depth``, their depths below the
-        cut cloud's highest point along their normals (``z = max n.p - depth``).
+        The next commanded planes' offsets z or, with ``next_depth``, fractions f in [0, 1] of the
+        way from the cut cloud's highest point along their normals down to ``next_floor``:
+        ``z = top - f max(top - floor, 0)`` with ``top = max n.p`` over the cut cloud.
+    next_floor : (K,) float, with ``next_depth``: the lowest z a fraction of 1 reaches.
     tol : float
         :func:`tolerance` of every coordinate and offset involved.
     workers : int
@@ -416,6 +420,7 @@ def rollout_step(
     overcut = np.zeros(k_count)
     features = np.zeros((next_frames.shape[0], 4))
     next_z = np.zeros(next_frames.shape[0])
+    floor = np.zeros(next_frames.shape[0]) if next_floor is None else next_floor
     next_chunk = np.zeros(1, dtype=np.int64)
     for _ in nb.prange(workers):
         sc = _new_scratch(tg, st)
@@ -429,6 +434,7 @@ def rollout_step(
             next_frames,
             next_offsets,
             next_depth,
+            floor,
             tol,
             chamfer,
             overcut,

@@ -1,0 +1,192 @@
+"""params.yaml section ``directreg``: DirectReg's networks, training, variants and long runs.
+
+Each variant is one data set, one training stage and one model folder
+(``models/directreg/<variant>/``), named as the paper names the method (``DirectReg-S``, ...).
+A variant marked ``long`` runs only with ``long_runs: true``; switched off, its data and
+training stages still run (DVC cannot skip a stage by a param) but write a small "not
+trained" marker in a second, and the evaluations leave the method out
+(:meth:`DirectRegConfig.methods_for`). Flipping ``long_runs`` changes a param those stages
+read, so ``dvc repro`` reruns them and whatever depends on their outputs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+from pipeline.config import check_range
+
+if TYPE_CHECKING:
+    from pipeline.directreg.training import Architecture, Schedule
+
+VARIANT_KEYS = ("objects", "steps", "ae_epochs", "transition_epochs", "alias", "long")
+
+GENERALIZE_METHOD = "DirectReg-A"
+"""The paper's DirectReg-A (91K steps of A, used on B and C): the model of the variant named by
+``directreg.generalize_model`` (DirectReg-M, the same training), not a second training."""
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One entry of ``directreg.variants``."""
+
+    name: str
+    objects: tuple[str, ...]
+    """Objects whose random episodes make its data (the first is the training object)."""
+    steps: int
+    """Transitions per object (DirectReg-S: 4.5K, -M: 91K, -L: 910K; -AB: 91K of A and of B)."""
+    ae_epochs: int
+    """Passes of the auto-encoder over the clouds."""
+    transition_epochs: int
+    """Passes of the latent transition over the transitions."""
+    alias: str
+    """Registry alias of the model, registered as ``directreg-<objects>``: ``directreg-A@M``."""
+    long: bool = False
+    """Trained only with ``directreg.long_runs: true``."""
+
+    @property
+    def registered_name(self) -> str:
+        return "directreg-" + "".join(self.objects)
+
+
+def _default_variants() -> dict[str, Any]:
+    return {
+        "DirectReg-S": {
+            "objects": ["A"],
+            "steps": 4500,
+            "ae_epochs": 30,
+            "transition_epochs": 100,
+            "alias": "S",
+        },
+        "DirectReg-M": {
+            "objects": ["A"],
+            "steps": 91000,
+            "ae_epochs": 2,
+            "transition_epochs": 8,
+            "alias": "M",
+        },
+    }
+
+
+@dataclass(frozen=True)
+class DirectRegConfig:
+    """params.yaml section ``directreg``."""
+
+    points: int = 256
+    """N: points per cloud of the auto-encoder (the simulator's D subsampled)."""
+    latent: int = 64
+    """Size of the latent vector."""
+    encoder_widths: tuple[int, ...] = (64, 128, 256)
+    """PointNet's shared per-point MLP."""
+    decoder_widths: tuple[int, ...] = (256, 512)
+    """The decoder's hidden layers (its output is 3 N)."""
+    transition_widths: tuple[int, ...] = (256, 256)
+    """The latent transition's hidden layers."""
+    batch_size: int = 128
+    learning_rate: float = 1e-3
+    """Adam's step size, both phases."""
+    val_fraction: float = 0.05
+    """Share of each object's episodes held out to report validation losses."""
+    seed: int = 0
+    """Training seed (weights and batches)."""
+    data_seed: int = 0
+    """Data seed: with the object's name and the episode number, every episode's."""
+    episode_steps: int = 40
+    """T of the random episodes (= evaluate.steps)."""
+    threads: int = 2
+    """torch CPU threads while generating, training and planning."""
+    overcut: str = "decoded"
+    """Over-cut rule of the planner: ``decoded`` (a decoded point moves into the target,
+    the issue's rule) or ``plane`` (the commanded plane cuts the target, as Geometric checks)."""
+    overcut_tolerance_mm: float = 0.5
+    """``decoded``: how much deeper than the state's reconstruction a decoded point may go."""
+    long_runs: bool = False
+    """Train the variants marked ``long`` (DirectReg-L, -AB, -AC)."""
+    generalize_model: str = "DirectReg-M"
+    """The variant whose model is DirectReg-A on the other objects."""
+    variants: dict[str, Any] = field(default_factory=_default_variants)
+    """Variant name -> ``{objects, steps, ae_epochs, transition_epochs, alias, long}``."""
+
+    def variant(self, name: str) -> Variant:
+        """The variant ``name``; a name not in ``variants`` is a ValueError naming the known ones."""
+        if name not in self.variants:
+            raise ValueError(f"directreg.variants has no {name!r} (known: {', '.join(self.variants)})")
+        raw = self.variants[name]
+        if not isinstance(raw, dict):
+            raise ValueError(f"directreg.variants.{name} must be a mapping")
+        unknown = sorted(set(raw) - set(VARIANT_KEYS))
+        if unknown:
+            raise ValueError(
+                f"unknown key 'directreg.variants.{name}.{unknown[0]}' (known: {', '.join(VARIANT_KEYS)})"
+            )
+        try:
+            v = Variant(
+                name=name, objects=tuple(str(o) for o in raw["objects"]), steps=int(raw["steps"]),
+                ae_epochs=int(raw["ae_epochs"]), transition_epochs=int(raw["transition_epochs"]),
+                alias=str(raw["alias"]), long=bool(raw.get("long", False)),
+            )  # fmt: skip
+        except KeyError as exc:
+            raise ValueError(f"directreg.variants.{name}.{exc.args[0]} is required") from None
+        except (TypeError, ValueError):
+            raise ValueError(f"directreg.variants.{name} has a value of the wrong type") from None
+        if not v.objects:
+            raise ValueError(f"directreg.variants.{name}.objects must not be empty")
+        check_range(f"directreg.variants.{name}.steps", v.steps, 1, 100_000_000)
+        check_range(f"directreg.variants.{name}.ae_epochs", v.ae_epochs, 0, 100_000)
+        check_range(f"directreg.variants.{name}.transition_epochs", v.transition_epochs, 0, 100_000)
+        return v
+
+    def enabled(self, name: str) -> bool:
+        """Whether variant ``name`` is trained with these settings."""
+        return self.long_runs or not self.variant(name).long
+
+    def methods_for(self, object_name: str) -> dict[str, str]:
+        """The DirectReg methods evaluated on an object, each with the variant whose model it
+        uses: on the training object the variants trained on it alone (S, M, L), elsewhere
+        DirectReg-A (:data:`GENERALIZE_METHOD`) and the variants trained on the training
+        object and this one (AB on B, AC on C). Switched-off variants are left out."""
+        train = self.variant(self.generalize_model).objects[0]
+        out: dict[str, str] = {}
+        if object_name == train:
+            out = {n: n for n in self.variants if self.variant(n).objects == (train,)}
+        else:
+            out[GENERALIZE_METHOD] = self.generalize_model
+            out.update({n: n for n in self.variants if self.variant(n).objects == (train, object_name)})
+        return {m: v for m, v in out.items() if self.enabled(v)}
+
+    def architecture(self) -> Architecture:
+        from pipeline.directreg.training import Architecture
+
+        return Architecture(self.latent, self.encoder_widths, self.decoder_widths, self.transition_widths)
+
+    def schedule(self, variant: Variant) -> Schedule:
+        from pipeline.directreg.training import Schedule
+
+        return Schedule(
+            variant.ae_epochs, variant.transition_epochs, self.batch_size, self.learning_rate,
+            self.val_fraction, self.seed,
+        )  # fmt: skip
+
+    def validate(self) -> None:
+        check_range("directreg.points", self.points, 8, 1_000_000)
+        check_range("directreg.latent", self.latent, 1, 100_000)
+        for key in ("encoder_widths", "decoder_widths", "transition_widths"):
+            widths = getattr(self, key)
+            if not widths or min(widths) < 1:
+                raise ValueError(
+                    f"directreg.{key} must be a non-empty list of positive widths, got {list(widths)}"
+                )
+        check_range("directreg.batch_size", self.batch_size, 1, 1_000_000)
+        check_range("directreg.learning_rate", self.learning_rate, 1e-9, 10.0)
+        check_range("directreg.val_fraction", self.val_fraction, 0.0, 0.5)
+        check_range("directreg.episode_steps", self.episode_steps, 1, 100_000)
+        check_range("directreg.threads", self.threads, 1, 1024)
+        check_range("directreg.overcut_tolerance_mm", self.overcut_tolerance_mm, 0.0, 100.0)
+        if self.overcut not in ("decoded", "plane"):
+            raise ValueError(f"directreg.overcut must be decoded or plane, got {self.overcut!r}")
+        if not isinstance(self.variants, dict) or not self.variants:
+            raise ValueError("directreg.variants must be a non-empty mapping")
+        for name in self.variants:
+            self.variant(name)
+        if self.generalize_model not in self.variants:
+            raise ValueError(f"directreg.generalize_model {self.generalize_model!r} is not a variant")

@@ -1,0 +1,99 @@
+"""``grind sac-train``: MFRL-SAC, model-free Soft Actor-Critic on the grinding env (paper, VI-B).
+
+Writes, into ``--out-dir`` (replaced whole, atomically, so a failed run leaves the last good
+model): ``model.zip`` (the whole SB3 agent: actor, critics, optimisers, for inspection or
+further training), ``actor/`` (the deterministic actor in MLflow's pytorch flavour, which the
+evaluation loads), ``learning_curve.csv`` and ``registered.json`` (the actor's registered
+name, version and alias). One MLflow run holds the training: episode returns, final shape
+errors, over-cuts and the losses every ``sac.log_every`` steps, and the registered actor.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+
+from pipeline import tracking
+from pipeline.config import as_dict, load_section
+from pipeline.errors import InputError
+from pipeline.io.atomic import atomic_dir
+from pipeline.sac.config import SACConfig
+from pipeline.stages.common import TIMING_HELP, console, fail_cleanly, progress, records_time
+from pipeline.stages.shared import load_prepared
+
+
+@fail_cleanly
+@records_time("sac-train")
+def command(
+    params: Path = typer.Option(Path("params.yaml"), help="Params file (sections sac, sim)."),
+    clouds_dir: Path = typer.Option(Path("data/clouds"), help="Output folder of `grind prepare`."),
+    out_dir: Path = typer.Option(Path("models/sac/MFRL-SAC"), help="Folder for the trained agent."),
+    timing: Path | None = typer.Option(None, help=TIMING_HELP),
+) -> None:
+    """Train MFRL-SAC on one object for sac.total_steps environment steps, logging to MLflow."""
+    import pandas as pd
+    import torch
+
+    from pipeline.sac.env import SACGrindingEnv, make_observation
+    from pipeline.sac.policy import ALIAS, METHOD, REGISTERED, log_actor, registered_name, save_actor
+    from pipeline.sac.train import train_sac
+    from pipeline.sim.env import GrindingEnv
+    from pipeline.sim.resistance import ResistanceModel
+
+    cfg = load_section(params, "sac", SACConfig)
+    sim_cfg = load_section(params, "sim", ResistanceModel)
+    obj = load_prepared(clouds_dir, cfg.object)
+    if cfg.device == "cuda" and not torch.cuda.is_available():
+        raise InputError("sac.device is cuda but torch sees no CUDA device", params)
+    torch.set_num_threads(cfg.torch_threads)
+    try:
+        observation = make_observation(
+            obj.initial, obj.target, cfg.probes_per_side, cfg.probe_radius_mm, cfg.steps
+        )
+    except ValueError as exc:
+        raise InputError(str(exc), clouds_dir / cfg.object) from None
+    initial_error = obj.initial_error
+
+    def make_env(i: int) -> SACGrindingEnv:
+        env = GrindingEnv(obj.initial, obj.target, sim_cfg, obj.lower, obj.upper, cfg.steps)
+        return SACGrindingEnv(env, observation, cfg.overcut_penalty, initial_error)
+
+    config = {"sac": as_dict(cfg), "sim": as_dict(sim_cfg)}
+    name = registered_name(cfg.object)
+    with (
+        tracking.stage_run(
+            "sac-train", f"sac-{cfg.object}-seed{cfg.seed}", config,
+            {"object": cfg.object, "seed": str(cfg.seed), "method": METHOD},
+        ) as run,
+        atomic_dir(out_dir) as tmp,
+        progress() as bar,
+    ):  # fmt: skip
+        task = bar.add_task(f"sac {cfg.object}", total=cfg.total_steps)
+
+        def on_log(metrics: dict[str, float], step: int) -> None:
+            for key, value in metrics.items():
+                tracking.log_step(key, value, step)
+
+        trained = train_sac(
+            make_env, cfg, cfg.device, on_step=lambda n: bar.update(task, completed=n), on_log=on_log
+        )
+        model = trained.model
+        model.save(tmp / "model.zip")
+        extra = {"total_steps": int(model.num_timesteps), "seed": cfg.seed, "run_id": run.info.run_id}
+        actor = save_actor(model, observation, obj, tmp / "actor", extra)
+        version = tracking.register_csdm(log_actor(actor, observation, obj, extra), name, ALIAS)
+        pd.DataFrame(trained.curve).to_csv(tmp / "learning_curve.csv", index=False)
+        registered = {
+            "name": name, "version": version, "alias": ALIAS, "object": cfg.object,
+            "run_id": run.info.run_id, "total_steps": int(model.num_timesteps), "seed": cfg.seed,
+            "device": str(model.device),
+        }  # fmt: skip
+        (tmp / REGISTERED).write_text(json.dumps(registered, indent=2) + "\n", encoding="utf-8")
+    last = trained.curve[-1] if trained.curve else {}
+    console.print(
+        f"sac-train: {int(model.num_timesteps)} steps on {model.device}; last window's return "
+        f"{last.get('episode_return', float('nan')):.3f}, final shape error "
+        f"{last.get('final_shape_error', float('nan')):.3f}; registered {name} v{version} as @{ALIAS}"
+    )
