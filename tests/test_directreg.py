@@ -244,3 +244,22 @@ def test_tiny_stages_run_end_to_end(tiny: Path, monkeypatch: pytest.MonkeyPatch)
     policy = directreg_policy("DirectReg-A", model, obj, MPCConfig(n_samples=48, horizon=2), 3.0)
     decision = policy.act(obj.initial, np.random.default_rng(0))
     assert np.isfinite(decision.action).all() and np.isfinite(decision.predicted_shape_error)
+
+
+def test_decoded_overcut_flags_a_point_moved_into_the_target(box_data: TransitionData, workpiece) -> None:
+    _, target = workpiece
+    net = build_net(box_data.n_points, SMALL, torch.Generator().manual_seed(0))
+    ev = DirectRegEvaluator(net, target, overcut_tolerance_mm=0.5)
+    on_top = target[target[:, 2] == target[:, 2].max()]
+    top = on_top[np.argmin(np.abs(on_top[:, :2]).sum(axis=1))]  # the top face's centre
+    from pipeline.directreg.evaluator import target_normals
+
+    np.testing.assert_allclose(target_normals(target, top[None])[0], [0.0, 0.0, 1.0], atol=1e-9)
+    recon = torch.as_tensor(ev.subsample(target), dtype=torch.float32)[None]  # on the target: depth 0
+    i = int(torch.argmin(recon[0, :, :2].abs().sum(dim=1) - 100.0 * recon[0, :, 2]))  # on the top face, inside
+    moved = recon.repeat(4, 1, 1)
+    moved[0, i, 2] -= 1.0  # 1 mm into the target: over-cut
+    moved[1, i, 2] -= 0.3  # within the tolerance
+    moved[2, i, 2] += 2.0  # away from the target
+    ref = torch.zeros(1, recon.shape[1])
+    assert ev._overcut_decoded(moved, recon, ref).tolist() == [True, False, False, False]

@@ -269,6 +269,44 @@ def test_report_notes_missing_optional_inputs(run_dir: Path) -> None:
     assert "first-actions" not in page.tables
 
 
+def _planners_json() -> dict[str, Any]:
+    """A planners-by-budget result: random shooting (fixed) as the reference, iCEM reaching its
+    K = 1000 level (0.9) first, at K = 500; surface sampling above it."""
+
+    def entry(mean: float) -> dict[str, Any]:
+        finals = [mean - 0.01, mean, mean + 0.01]
+        return {"final_shape_error_mean": mean, "final_shape_error_std": 0.01,
+                "final_shape_error_ci95": [mean - 0.01, mean + 0.01], "runs": 3,
+                "seconds_per_plan_mean": 0.1, "finals": finals}  # fmt: skip
+
+    levels = {"random_shooting": (0.95, 0.92, 0.905, 0.9), "icem": (0.93, 0.91, 0.899, 0.897),
+              "random_shooting@surface": (0.97, 0.94, 0.918, 0.91)}  # fmt: skip
+    data: dict[str, Any] = {
+        name: {str(k): entry(v) for k, v in zip((125, 250, 500, 1000), vals, strict=True)}
+        for name, vals in levels.items()
+    }
+    data["settings"] = {"object": "A", "depth_sampling": "fixed", "reference": "random_shooting",
+                        "runs": 3, "steps": T, "budgets": [125, 250, 500, 1000]}  # fmt: skip
+    return data
+
+
+def test_report_shows_the_sections_past_the_paper(run_dir: Path) -> None:
+    """With planners.json, the planners section has its figure, table and findings (which planner
+    reaches the paper planner's K = 1000 level with fewest samples); without a Proposed-paper row
+    the paper-method section says so; the robustness section says no experiment was collected."""
+    rep = run_dir / "reports"
+    (rep / "metrics" / "planners.json").write_text(json.dumps(_planners_json()), encoding="utf-8")
+    result = _invoke(run_dir)
+    assert result.exit_code == 0, result.output
+    page = _parse(rep / "report.html")
+    assert "planners" in page.tables and "idle" in page.tables
+    assert len(page.images) == 1 + 3 + 1 + 3 * len(METHODS) + 1  # and the planners figure
+    text = (rep / "report.html").read_text(encoding="utf-8")
+    assert "Proposed-paper was not evaluated" in text
+    assert "reports/experiments.json not found" in text
+    assert "The smallest budget that reaches that final error is K = 500, by iCEM" in text
+
+
 # --- bad input ------------------------------------------------------------------------------
 
 

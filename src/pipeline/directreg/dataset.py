@@ -110,16 +110,16 @@ class TransitionData:
 
     def next_clouds(self, rows: torch.Tensor | npt.NDArray[np.int64]) -> torch.Tensor:
         """``(B, N, 3)`` float32 clouds ``s_{t+1}`` of the given rows, mm."""
-        r = torch.as_tensor(rows, dtype=torch.int64)
-        base = torch.from_numpy(self.initial)[torch.from_numpy(self.object_id.astype(np.int64))[r]]
-        return base + torch.from_numpy(self.offsets)[r].float()
+        r = np.asarray(rows, dtype=np.int64)
+        base = torch.from_numpy(self.initial[self.object_id[r]])
+        return base + torch.from_numpy(self.offsets[r]).float()
 
     def clouds(self, rows: torch.Tensor | npt.NDArray[np.int64]) -> torch.Tensor:
         """``(B, N, 3)`` float32 clouds ``s_t`` of the given rows, mm."""
-        r = torch.as_tensor(rows, dtype=torch.int64)
-        first = torch.from_numpy(self.t.astype(np.int64))[r] == 1
-        prev = self.next_clouds((r - 1).clamp_min(0))
-        base = torch.from_numpy(self.initial)[torch.from_numpy(self.object_id.astype(np.int64))[r]]
+        r = np.asarray(rows, dtype=np.int64)
+        first = torch.from_numpy(self.t[r] == 1)
+        prev = self.next_clouds(np.maximum(r - 1, 0))
+        base = torch.from_numpy(self.initial[self.object_id[r]])
         return torch.where(first[:, None, None], base, prev)
 
     def head(self, steps: int) -> TransitionData:
