@@ -92,7 +92,9 @@ def test_metrics_show_reads_the_headline_and_fits_a_terminal(project: tuple[Path
         "reports/headline/A/Proposed.json" in files and "reports/headline/robot-B/Proposed-2in.json" in files
     )
     numbers = files["reports/headline/A/Proposed-GT.json"]["data"]
-    assert set(numbers) == {"final", "steps", "t1_rate_pct", "overcut_max_mm"}
+    assert set(numbers) == {
+        "final", "steps", "t1_rate_pct", "overcut_max_mm", "final_ci95_lo", "final_ci95_hi", "idle_first10"
+    }  # fmt: skip
     full = json.loads((work / "reports/metrics/A.json").read_text())
     assert numbers["final"] == round(full["Proposed-GT"]["final_shape_error_mean"], 4)
     assert not any(path.startswith("reports/metrics/") for path in files)  # the full statistics are no metric
@@ -123,7 +125,7 @@ def test_temp_experiment_logs_to_the_workspace_store(project: tuple[Path, dict[s
     before = len(mlflow.search_runs(experiment_names=["grind-evaluate"]))
     run(["dvc", "exp", "run", "--temp", "-S", "evaluate.first_step_plannings=2"], work, env)
     runs = mlflow.search_runs(experiment_names=["grind-evaluate"])
-    assert len(runs) == before + 24  # 4 methods x 6 runs, in the workspace's store
+    assert len(runs) == before + 36  # 6 methods x 6 runs, in the workspace's store
     assert (runs["tags.dvc_experiment"] != "workspace").any()
     changed = run(["dvc", "exp", "show", "--only-changed", "--no-pager"], work, env)
     assert max(len(line) for line in changed.splitlines()) <= 200, changed

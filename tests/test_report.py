@@ -614,3 +614,27 @@ def test_report_with_the_real_renderer(run_dir: Path, monkeypatch: pytest.Monkey
     assert rgb.shape == (height, width, 3)
     _assert_plotted(rgb[render.HEADER_PX :])  # the two views below the header hold the cloud
     assert "matplotlib renderer" in (run_dir / "reports" / "report.html").read_text(encoding="utf-8")
+
+
+def test_stuck_runs_are_ten_stops_in_a_row() -> None:
+    """A run with 10 consecutive stopped steps got stuck; one with 9, or 12 scattered, did not;
+    stops per run is the mean count."""
+    from pipeline.report.beyond import longest_streak, stops_per_run
+
+    def run(r: int, flags: str) -> pd.DataFrame:
+        return pd.DataFrame(
+            {
+                "method": "M",
+                "run": r,
+                "t": range(1, len(flags) + 1),
+                "protective_stop": [c == "S" for c in flags],
+            }
+        )
+
+    frame = pd.concat(
+        [run(0, "." + "S" * 10 + "."), run(1, "S" * 9 + ".."), run(2, "S.S.S.S.S.S.S.S.S.S.S.S")]
+    )
+    assert longest_streak(np.array([True, True, False, True])) == 2
+    stops, stuck, n = stops_per_run(frame, "M")
+    assert (stuck, n) == (1, 3)
+    assert stops == pytest.approx((10 + 9 + 12) / 3)

@@ -126,9 +126,8 @@ def test_the_mbrl_run_logs_each_episode_step_by_step(store: Any) -> None:
 def test_each_evaluate_run_is_open_while_its_episode_runs(store: Any) -> None:
     _, client, seen = store
     runs = sorted(runs_of(client, "grind-evaluate"), key=lambda r: r.info.start_time)
-    names = {
-        f"evaluate-A-{m}-run{r}" for m in ("Random", "Geometric", "Proposed", "Proposed-GT") for r in (0, 1)
-    }
+    methods = ("Random", "Geometric", "Proposed", "Proposed-surface", "Proposed-paper", "Proposed-GT")
+    names = {f"evaluate-A-{m}-run{r}" for m in methods for r in (0, 1)}
     assert {r.info.run_name for r in runs} == names
     for run in runs:
         history = check_live_history(client, run, "shape_error", STEPS)

@@ -19,8 +19,9 @@ from pipeline.report.page import FigureItem, Item, TableItem, TextItem
 OURS = "Proposed"
 SURFACE = "Proposed-surface"
 PAPERS = "Proposed-paper"
-STUCK_WINDOW = 5
-"""A run is stuck on a stopped cut when its last this-many steps all tripped the protective stop."""
+STUCK_WINDOW = 10
+"""A run got stuck on a stopped cut when this many steps in a row tripped the protective stop (a
+stopped step leaves the state as it was, so the planner plans the same cut again)."""
 
 PAPER_METHOD_SECTION = ("paper-method", "Proposed against the paper's method")
 IDLE_SECTION = ("idle", "Idle steps and finished parts")
@@ -37,8 +38,17 @@ def stops_per_run(runs: pd.DataFrame, method: str) -> tuple[float, int, int]:
     for _, run in own.sort_values("t").groupby("run"):
         flags = run["protective_stop"].astype(bool).to_numpy()
         stops.append(flags.sum())
-        stuck += int(len(flags) >= STUCK_WINDOW and flags[-STUCK_WINDOW:].all())
+        stuck += int(longest_streak(flags) >= STUCK_WINDOW)
     return float(np.mean(stops)), stuck, len(stops)
+
+
+def longest_streak(flags: np.ndarray) -> int:
+    """The longest run of consecutive True values."""
+    best = current = 0
+    for flag in np.asarray(flags, dtype=bool):
+        current = current + 1 if flag else 0
+        best = max(best, current)
+    return best
 
 
 def _mean(m: Mapping[str, Any], method: str, key: str) -> float | None:
@@ -61,7 +71,7 @@ def paper_method_table(
                 "final shape error": tables.mean_cell(m, method, "final_shape_error_mean"),
                 "steps to reference": tables.mean_cell(m, method, "steps_to_reference_mean", 1),
                 "protective stops per run": tables.DASH if np.isnan(stops) else f"{stops:.1f}",
-                f"runs stuck (last {STUCK_WINDOW} steps stopped)": f"{stuck} / {n}" if n else tables.DASH,
+                f"runs stuck ({STUCK_WINDOW}+ stops in a row)": f"{stuck} / {n}" if n else tables.DASH,
                 "p vs Proposed (paired t)": tables.fmt_p(m[method].get("p_value_vs_proposed")),
             })  # fmt: skip
     return pd.DataFrame(rows)

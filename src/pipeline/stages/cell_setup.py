@@ -129,8 +129,14 @@ class CellPlanningConfig:
     """V_geom range of the random planes of initial data (paper, real robot: [0.1, 2.0])."""
     finish_improvement_mm2: float = 0.002
     """A part is finished when no plane lowers its shape error by more than this, mm^2."""
+    stop_price: float = 10.0
+    """Safety price of one protective stop on a cell, in units of its shape error (mm^2; ours):
+    about half the visible initial error of object A (17.7 mm^2). A stop on a robot wants an
+    operator; at ``mpc.stop_price`` = 1 the planner took a plane with P(stop) = 0.8 for its large
+    expected gain (``grind plan`` on a recorded session)."""
 
     def validate(self) -> None:
+        check_range("cell_planning.stop_price", self.stop_price, 0.0)
         check_range("cell_planning.alpha", self.alpha, 0.0)
         check_range("cell_planning.beta", self.beta, 0.0, 10.0)
         check_range("cell_planning.steps", self.steps, 1, 10_000)
@@ -151,9 +157,11 @@ def cell_planner(
     alpha: float,
     beta: float,
     n_points: int,
+    stop_price: float | None = None,
 ) -> tuple[MPC, CellTargets]:
     """The MPC of a cell for an object: the Chamfer against the target as the sensor sees it,
-    the over-cut check against the whole prepared target (:mod:`pipeline.perception.state`)."""
+    the over-cut check against the whole prepared target (:mod:`pipeline.perception.state`);
+    ``stop_price``: the cell's safety price of a stop (default ``mpc.stop_price``)."""
     from pipeline.algorithms.next_cut import CellTargets
     from pipeline.geometry import chamfer
     from pipeline.planning.mpc import MPC
@@ -173,7 +181,7 @@ def cell_planner(
         visible,
         mpc_cfg.overcut_penalty,
         mpc_cfg.backend,
-        stop_price=mpc_cfg.stop_price,
+        stop_price=mpc_cfg.stop_price if stop_price is None else stop_price,
         overcut_target=obj.target,
     )
     optimizer = make_optimizer_from(mpc_cfg)
@@ -216,5 +224,6 @@ class CellSetup:
         """:func:`cell_planner` on these settings."""
         p = self.planning
         return cell_planner(
-            self.meshes, self.obj, self.scanner, self.mpc_cfg, p.alpha, p.beta, self.recording.state_points
-        )
+            self.meshes, self.obj, self.scanner, self.mpc_cfg, p.alpha, p.beta, self.recording.state_points,
+            p.stop_price,
+        )  # fmt: skip
