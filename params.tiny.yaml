@@ -13,7 +13,7 @@ collect: {object: A, n_init: 6, volume_range_mm: [0.0, 4.0]}
 mbrl: {seeds: [0, 1, 2], alphas: [3.0], n_episodes: 2, steps: 3}
 evaluate: {object: A, alpha: 3.0, steps: 3, runs: 6, seed: 1000, first_step_plannings: 3}
 generalize: {objects: [B, C], alpha: 3.0, steps: 3, runs_per_model: 2, seed: 2000}
-sac: {total_steps: 300, steps: 3, n_envs: 2, learning_starts: 50, batch_size: 32, net_arch: [16, 16], probes_per_side: 4, log_every: 100}
+sac: {total_steps: 300, steps: 3, n_envs: 2, learning_starts: 50, batch_size: 32, net_arch: [16, 16], probes_per_side: 4, eval_every: 100, log_every: 100}
 planners: {object: A, budgets: [8, 16], planners: [random_shooting, cem, icem, mppi], runs: 2, steps: 2}
 directreg:
   points: 32
@@ -22,13 +22,23 @@ directreg:
   decoder_widths: [32]
   transition_widths: [32]
   batch_size: 32
+  learning_rate: 0.001
+  val_fraction: 0.05
+  seed: 0
+  data_seed: 0
   episode_steps: 3
+  threads: 1
+  overcut: plane
+  overcut_tolerance_mm: 0.5
+  long_runs: false
+  generalize_model: DirectReg-M
   variants:
     DirectReg-S: {objects: [A], steps: 60, ae_epochs: 2, transition_epochs: 2, alias: S}
     DirectReg-M: {objects: [A], steps: 120, ae_epochs: 2, transition_epochs: 2, alias: M}
-    DirectReg-L: {objects: [A], steps: 240, ae_epochs: 1, transition_epochs: 1, alias: L, long: true}
-    DirectReg-AB: {objects: [A, B], steps: 60, ae_epochs: 1, transition_epochs: 1, alias: M, long: true}
-    DirectReg-AC: {objects: [A, C], steps: 60, ae_epochs: 1, transition_epochs: 1, alias: M, long: true}
+  long_variants:
+    DirectReg-L: {objects: [A], steps: 240, ae_epochs: 1, transition_epochs: 1, alias: L}
+    DirectReg-AB: {objects: [A, B], steps: 60, ae_epochs: 1, transition_epochs: 1, alias: M}
+    DirectReg-AC: {objects: [A, C], steps: 60, ae_epochs: 1, transition_epochs: 1, alias: M}
 recording: {state_points: 256}
 cell_planning: {steps: 3}
 robot_cell: {}

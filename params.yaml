@@ -95,7 +95,10 @@ mbrl:
 # auto-encoder (PointNet encoder, MLP decoder, Chamfer loss) and a latent transition z' = z + f(z, a)
 # (src/pipeline/directreg/). Data: the simulator under uniform random actions within the action
 # bounds, episodes of T steps from the initial shape; stored as float16 offsets of N-point clouds
-# in a compressed .npz: about 72 B per step measured on A (4K steps: 0.29 MB), 910K steps ~ 65 MB.
+# in a compressed .npz: measured on A 72 B per step at 4.5K steps (0.3 MB), 69 at 91K (6.3 MB);
+# 910K steps ~ 65 MB on disk. long_runs: true adds about 75 min on 2 cores, estimated from the
+# measured S and M rates (not run): L ~40 min to generate and train, AB and AC ~14 min each, and
+# their evaluations (~0.55 s per planning step) ~7 min; training and planning use a GPU if present.
 # Planning: the same MPC, optimizer, K, H and cost as Proposed, the decoded clouds in place of the
 # CSAM's predictions, no variance or stop term.
 directreg:
@@ -111,16 +114,19 @@ directreg:
   data_seed: 0                # data seed: with the object and episode number, every episode's
   episode_steps: 40           # T of the random episodes (= evaluate.steps)
   threads: 1                  # torch CPU threads for training (2 cores shared: 1 thread 0.30 s per batch, 2 threads 0.96 s)
-  overcut: decoded            # decoded: a decoded point moves into the target (the issue's rule); plane: the commanded plane cuts it
-  overcut_tolerance_mm: 0.5   # decoded: deeper than the state's own reconstruction by more than this
-  long_runs: false            # true: also DirectReg-L (910K steps), -AB and -AC (91K of A + 91K of B or C); see README
+  overcut: plane              # plane: the commanded plane cuts the target (every method's check); decoded: a decoded point
+                              # moves into it. Measured on A (M, one run of 40 steps): decoded at 0.2 or 0.5 mm let 13-15 cuts
+                              # ruin the part (up to 0.9 mm deep; the decoder's 0.25 mm RMS error hides them), plane none
+  overcut_tolerance_mm: 0.5   # decoded only: deeper than the state's own reconstruction by more than this
+  long_runs: false            # true: also train long_variants, DirectReg-L (910K steps), -AB and -AC (91K of A + 91K of B or C)
   generalize_model: DirectReg-M   # DirectReg-A on B and C is this model (91K steps of A)
   variants:                   # objects: whose episodes; steps: per object; epochs: auto-encoder, transition
     DirectReg-S: {objects: [A], steps: 4500, ae_epochs: 30, transition_epochs: 100, alias: S}
     DirectReg-M: {objects: [A], steps: 91000, ae_epochs: 2, transition_epochs: 8, alias: M}
-    DirectReg-L: {objects: [A], steps: 910000, ae_epochs: 1, transition_epochs: 2, alias: L, long: true}
-    DirectReg-AB: {objects: [A, B], steps: 91000, ae_epochs: 2, transition_epochs: 8, alias: M, long: true}
-    DirectReg-AC: {objects: [A, C], steps: 91000, ae_epochs: 2, transition_epochs: 8, alias: M, long: true}
+  long_variants:              # the long runs: trained only with long_runs: true
+    DirectReg-L: {objects: [A], steps: 910000, ae_epochs: 1, transition_epochs: 2, alias: L}
+    DirectReg-AB: {objects: [A, B], steps: 91000, ae_epochs: 2, transition_epochs: 8, alias: M}
+    DirectReg-AC: {objects: [A, C], steps: 91000, ae_epochs: 2, transition_epochs: 8, alias: M}
 
 # Task performance on the training object (paper, Fig. 8 and Table I).
 evaluate:
@@ -148,11 +154,13 @@ generalize:
 # MFRL-SAC (paper, section VI-B): stable-baselines3's Soft Actor-Critic, model-free, on the
 # simulator's Gymnasium env (src/pipeline/sac). Observation: the surface's height above the
 # target at probes_per_side^2 probes, plus t/T; reward: the decrease of the shape error over the
-# initial one, an over-cutting step costing overcut_penalty (mm^2) as in the MPC cost.
+# initial one, an over-cutting step costing overcut_penalty (the MPC cost's shape, scaled).
 sac:
   object: A                   # the object it trains on (the paper: A)
   total_steps: 91000          # environment steps, all envs together (the paper: 91K)
   steps: 40                   # T per episode (as evaluate.steps); the T-th step is terminal
+  action: surface             # 3rd action: surface (ours): fraction of the way from the shape's top along the
+                              # normal down to the target's; bounds (the paper): z within the object's bounds
   seed: 0                     # SAC(seed=...) and the envs (env i reset with seed + i)
   n_envs: 4                   # envs stepped side by side in one process (DummyVecEnv)
   net_arch: [64, 64]          # hidden layers of the actor and of each critic
@@ -166,7 +174,10 @@ sac:
   tau: 0.005                  # target-critic averaging rate (SB3's default)
   probes_per_side: 8          # 8 x 8 = 64 probe heights over the target's xy extent
   probe_radius_mm: 3.0        # a probe's height: the highest point within this xy distance
-  overcut_penalty: 1000.0     # cost of an over-cutting step in mm^2, as mpc.overcut_penalty
+  overcut_penalty: 1.0        # reward cost of an over-cutting step, in initial shape errors: what a whole episode
+                              # can gain (the MPC's 1000 mm^2, ~100 here, makes SAC's critics swing; sac/env.py)
+  eval_every: 5000            # snapshot evaluation every 5000 steps and at the end; the best is kept (0: the final)
+  eval_episodes: 2            # deterministic episodes per snapshot evaluation, from fixed seeds (+80 env steps each)
   log_every: 1000             # MLflow: episode returns, shape errors, over-cuts and losses every 1000 steps
   device: auto                # auto: CUDA when there is one, else CPU
   torch_threads: 1            # small networks train fastest on one CPU thread (the env uses the other core)
@@ -206,6 +217,7 @@ cell_planning:
   steps: 30                   # T (paper, real robot)
   random_volume_range_mm: [0.1, 2.0]   # V_geom range of random initial cuts (paper, real robot)
   finish_improvement_mm2: 0.002        # finished when no plane lowers the shape error by more
+  stop_price: 10.0            # safety price of one protective stop on a cell, mm^2 (about half A's visible initial error)
 
 # The virtual robot cell (src/pipeline/sim/robot_cell.py), after the paper's robot experiment.
 # Fixed before any method is evaluated. F_n = k / S_g * V (1 + gamma V) (A / A_ref)^zeta with V the

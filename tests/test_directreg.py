@@ -176,13 +176,14 @@ def test_cli_names_a_corrupt_data_set_in_one_line(tmp_path: Path) -> None:
 
 
 def test_methods_per_object_follow_long_runs() -> None:
-    from pipeline.config import read_params
+    from pipeline.config import from_mapping, read_params
 
     section = read_params(ROOT / "params.yaml")["directreg"]
-    cfg = DirectRegConfig(**{**section, "encoder_widths": tuple(section["encoder_widths"])})
+    cfg = from_mapping(DirectRegConfig, section, "directreg", "params.yaml")
     assert cfg.methods_for("A") == {"DirectReg-S": "DirectReg-S", "DirectReg-M": "DirectReg-M"}
     assert cfg.methods_for("B") == {"DirectReg-A": "DirectReg-M"}
-    long = DirectRegConfig(**{**section, "long_runs": True})
+    assert not cfg.enabled("DirectReg-L") and cfg.variant("DirectReg-AB").registered_name == "directreg-AB"
+    long = from_mapping(DirectRegConfig, {**section, "long_runs": True}, "directreg", "params.yaml")
     assert set(long.methods_for("A")) == {"DirectReg-S", "DirectReg-M", "DirectReg-L"}
     assert long.methods_for("C") == {"DirectReg-A": "DirectReg-M", "DirectReg-AC": "DirectReg-AC"}
 
@@ -256,7 +257,9 @@ def test_decoded_overcut_flags_a_point_moved_into_the_target(box_data: Transitio
 
     np.testing.assert_allclose(target_normals(target, top[None])[0], [0.0, 0.0, 1.0], atol=1e-9)
     recon = torch.as_tensor(ev.subsample(target), dtype=torch.float32)[None]  # on the target: depth 0
-    i = int(torch.argmin(recon[0, :, :2].abs().sum(dim=1) - 100.0 * recon[0, :, 2]))  # on the top face, inside
+    i = int(
+        torch.argmin(recon[0, :, :2].abs().sum(dim=1) - 100.0 * recon[0, :, 2])
+    )  # on the top face, inside
     moved = recon.repeat(4, 1, 1)
     moved[0, i, 2] -= 1.0  # 1 mm into the target: over-cut
     moved[1, i, 2] -= 0.3  # within the tolerance

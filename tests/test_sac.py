@@ -11,6 +11,7 @@ import shutil
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 import yaml
@@ -19,6 +20,7 @@ from typer.testing import CliRunner
 from pipeline.cli import app
 from pipeline.errors import InputError
 from pipeline.sac.env import (
+    ActionMap,
     SACGrindingEnv,
     make_observation,
     step_reward,
@@ -30,7 +32,8 @@ from pipeline.sim.resistance import ResistanceModel
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY_SAC = {"total_steps": 300, "steps": 3, "n_envs": 2, "learning_starts": 50, "batch_size": 32,
-            "net_arch": [16, 16], "probes_per_side": 4, "log_every": 100, "device": "cpu"}  # fmt: skip
+            "net_arch": [16, 16], "probes_per_side": 4, "eval_every": 100, "log_every": 100,
+            "device": "cpu"}  # fmt: skip
 """A few hundred steps: the CLI test's budget (params.tiny.yaml may differ)."""
 
 
@@ -96,8 +99,31 @@ def test_actions_map_onto_the_bounds_and_rewards_price_overcuts() -> None:
     lower, upper = np.array([-25.0, -25.0, 18.0]), np.array([25.0, 25.0, 29.0])
     np.testing.assert_allclose(to_bounds(np.array([-1.0, 1.0, 0.0]), lower, upper), [-25.0, 25.0, 23.5])
     np.testing.assert_allclose(to_bounds(np.array([-3.0, 7.0, 1.0]), lower, upper), [-25.0, 25.0, 29.0])
-    assert step_reward(10.0, 8.0, False, 10.0, 1000.0) == pytest.approx(0.2)
-    assert step_reward(10.0, 8.0, True, 10.0, 1000.0) == pytest.approx(0.2 - 100.0)
+    assert step_reward(10.0, 8.0, False, 10.0, 1.0) == pytest.approx(0.2)
+    assert step_reward(10.0, 8.0, True, 10.0, 1.0) == pytest.approx(0.2 - 1.0)
+
+
+def test_surface_actions_reach_from_the_top_down_to_the_target(
+    workpiece: tuple[np.ndarray, np.ndarray],
+) -> None:
+    from pipeline.geometry import cut_heights, overcuts
+
+    initial, target = workpiece  # tops at z = 20 and 15
+    lower, upper = np.array([-25.0, -25.0, 10.0]), np.array([25.0, 25.0, 30.0])
+    surface = ActionMap("surface", lower, upper, target)
+    np.testing.assert_allclose(surface(np.array([0.0, 0.0, -1.0]), initial), [0.0, 0.0, 20.0])
+    np.testing.assert_allclose(surface(np.array([0.0, 0.0, 0.0]), initial), [0.0, 0.0, 17.5])
+    np.testing.assert_allclose(surface(np.array([0.0, 0.0, 1.0]), initial), [0.0, 0.0, 15.0])
+    rng = np.random.default_rng(0)
+    for unit in rng.uniform(-1.0, 1.0, (20, 3)):
+        plane = surface(unit, initial)
+        assert np.all(plane >= lower) and np.all(plane <= upper)
+        assert not overcuts(target, plane[None])[0]  # never into the target, whatever the tilt
+        assert cut_heights(initial, plane).max() > 0.0  # f > 0: it touches material
+    bounds = ActionMap("bounds", lower, upper, target)
+    np.testing.assert_allclose(bounds(np.array([1.0, -1.0, 0.0]), initial), [25.0, -25.0, 20.0])
+    with pytest.raises(ValueError, match="action mode"):
+        ActionMap("free", lower, upper, target)
 
 
 def test_wrapper_episode_is_t_steps_and_returns_the_error_decrease(
@@ -109,7 +135,9 @@ def test_wrapper_episode_is_t_steps_and_returns_the_error_decrease(
     lower, upper = np.array([-25.0, -25.0, 14.0]), np.array([25.0, 25.0, 22.0])
     obs = make_observation(initial, target, per_side=4, radius=6.0, steps=3)
     e0 = float(chamfer(initial, target))
-    env = SACGrindingEnv(GrindingEnv(initial, target, ResistanceModel(), lower, upper, 3), obs, 1000.0, e0)
+    actions = ActionMap("bounds", lower, upper, target)
+    grinding = GrindingEnv(initial, target, ResistanceModel(), lower, upper, 3)
+    env = SACGrindingEnv(grinding, obs, actions, 1.0, e0)
     first, _ = env.reset(seed=0)
     assert env.observation_space.contains(first) and first[-1] == 0.0
     total, ends = 0.0, []
@@ -131,6 +159,10 @@ def test_cli_trains_saves_registers_and_times(project: Path) -> None:
     assert (out / "model.zip").is_file() and (out / "actor/MLmodel").is_file()
     info = json.loads((out / "registered.json").read_text())
     assert info["name"] == "mfrl-sac-A" and info["alias"] == "default" and info["total_steps"] == 300
+    snapshots = pd.read_csv(out / "snapshots.csv")
+    assert list(snapshots["step"]) == [100, 200, 300] and info["eval_steps"] == 3 * 2 * 3
+    best = snapshots.loc[snapshots["eval_return"].idxmax()]
+    assert info["best_step"] == best["step"]
     curve = (out / "learning_curve.csv").read_text().splitlines()
     assert curve[0].startswith("step,episodes") and len(curve) == 1 + 3  # every 100 of 300 steps
     timing = json.loads((project / "reports/timings/sac-train.json").read_text())
@@ -181,7 +213,7 @@ def test_registered_actor_acts_within_bounds_like_the_agent(
         assert decision.n_invalid == 0 and np.isnan(decision.predicted_shape_error)
         assert np.all(decision.action >= obj.lower) and np.all(decision.action <= obj.upper)
         unit, _ = agent.predict(by_name.observation(state, t), deterministic=True)
-        np.testing.assert_allclose(decision.action, to_bounds(unit, obj.lower, obj.upper), atol=1e-4)
+        np.testing.assert_allclose(decision.action, policy.actions(unit, state), atol=1e-4)
     policy.reset()  # the step index starts again at 0: the first action of a fresh policy
     np.testing.assert_array_equal(
         policy.act(obj.initial, rng).action, sac_policy(by_name, obj).act(obj.initial, rng).action

@@ -18,15 +18,21 @@ removes what N-point sampling and the auto-encoder's reconstruction error add to
 prediction, which the MPC's finishing rule (``d_CD(s_t) - min d_hat``) and the t = 1
 prediction error rate would otherwise read as a predicted change of shape.
 
-**Over-cut, judged on the decoded cloud** (``overcut="decoded"``, the issue's rule). A decoded
-point is inside the target by ``depth = -(p - t).n_t``, with ``t`` its nearest subsampled
-target point and ``n_t`` the target's outward normal there (PCA of the target's 16 nearest
-points, oriented away from the target's centroid: objects A, B and C are star-shaped about
-it). A step over-cuts when some decoded point lies deeper than ``overcut_tolerance_mm`` beyond
-where the state's reconstruction puts the same point (the decoder's output slots are fixed, so
-point ``i`` of two decodings is the same part of the surface): the reconstruction's own error
-is not an over-cut, an inward move of the surface into the target is. ``overcut="plane"``
-instead checks the commanded plane against the full target, as Random and Geometric do.
+**Over-cut.** ``overcut="plane"`` (the default) flags a step whose commanded plane has a
+target point on its removed side: the check every method makes (Random re-draws on it,
+Geometric and Proposed apply it to their predicted plane), model-free and exact. DirectReg
+predicts no deviation, so its plane is the commanded one.
+
+``overcut="decoded"`` judges the decoded cloud instead, as the issue words it. A decoded point
+is inside the target by ``depth = -(p - t).n_t``, with ``t`` its nearest subsampled target
+point and ``n_t`` the target's outward normal there (PCA of the target's 16 nearest points,
+turned away from the target's centroid: objects A, B and C are star-shaped about it). A step
+over-cuts when some decoded point lies more than ``overcut_tolerance_mm`` deeper than the
+state's reconstruction puts the same point (the decoder's output slots are fixed, so point
+``i`` of two decodings is the same part of the surface): the reconstruction's own error is not
+an over-cut, an inward move of the surface into the target is. Measured on object A it lets
+through most real over-cuts (see ``params.yaml``, ``directreg.overcut``): the decoder's error
+(about 0.25 mm RMS per point: Chamfer 0.12 mm^2) hides a cut 0.1 mm into the target, which ruins the part.
 
 With ``surface`` sampling the third component is a fraction f of the way from the highest
 point along the plane normal of the state (``tau = 0``) or of the previous decoded cloud down
@@ -124,7 +130,7 @@ class DirectRegEvaluator:
         initial: Cloud | None = None,
         overcut_penalty: float = 1000.0,
         stop_price: float = 1.0,
-        overcut: str = "decoded",
+        overcut: str = "plane",
         overcut_tolerance_mm: float = 0.5,
         device: str | torch.device | None = None,
         threads: int | None = PLANNING_THREADS,

@@ -39,7 +39,7 @@ class DirectRegModel:
 
     @property
     def overcut(self) -> str:
-        return str(self.metadata.get("overcut", "decoded"))
+        return str(self.metadata.get("overcut", "plane"))
 
     @property
     def overcut_tolerance_mm(self) -> float:
@@ -86,11 +86,16 @@ def directreg_policy(
     mpc_cfg: MPCConfig,
     alpha: float,
     device: str | None = None,
+    overcut: str | None = None,
+    overcut_tolerance_mm: float | None = None,
+    sampling: str | None = None,
 ) -> MPCPolicy:
     """The MPC policy ``name`` (e.g. ``DirectReg-M``) planning with ``model`` on object ``obj``.
 
     ``alpha`` only sets eta, which multiplies a variance DirectReg does not have; it is taken
-    so that the call reads like every other method's.
+    so that the call reads like every other method's. The over-cut rule and tolerance are the
+    ones the model was trained with (``directreg.overcut``), unless given; ``sampling``: a depth
+    sampling other than the ``mpc`` section's (as :func:`~pipeline.stages.shared.make_mpc` takes it).
     """
     from pipeline.algorithms.policies import MPCPolicy
     from pipeline.directreg.evaluator import DirectRegEvaluator
@@ -99,7 +104,10 @@ def directreg_policy(
 
     evaluator = DirectRegEvaluator(
         model.net, obj.target, obj.initial, mpc_cfg.overcut_penalty, mpc_cfg.stop_price,
-        model.overcut, model.overcut_tolerance_mm, device,
+        overcut or model.overcut,
+        model.overcut_tolerance_mm if overcut_tolerance_mm is None else overcut_tolerance_mm, device,
     )  # fmt: skip
-    mpc = make_mpc(mpc_cfg, obj, alpha, obj.initial_error, cast("RolloutEvaluator", evaluator))
+    mpc = make_mpc(
+        mpc_cfg, obj, alpha, obj.initial_error, cast("RolloutEvaluator", evaluator), sampling=sampling
+    )
     return MPCPolicy(name, mpc, ZeroDeviation())

@@ -3,8 +3,10 @@
 A data set is one compressed NumPy archive (``np.savez_compressed``, zip + deflate), written
 atomically: the arrays of :class:`~pipeline.directreg.dataset.TransitionData` (clouds as
 float16 offsets from the initial cloud) and a JSON header with the objects, the seed and T.
-At N = 256 it takes about 0.8 KB per step on object A (measured: see ``params.yaml``,
-``directreg``), so 910K steps stay well under 2 GB. A data set of a long run that is
+Consecutive clouds of an episode differ in the few points a cut moved, which deflate finds
+again within its window: at N = 256 on object A, 72 bytes per step for 4.5K steps (0.3 MB) and
+69 for 91K (6.3 MB), against 1.5 KB of raw float16 per cloud; 910K steps project to about
+65 MB on disk (1.4 GB of float16 in memory while training). A data set of a long run that is
 switched off is an archive with ``enabled: false`` and no rows.
 
 A missing, truncated or foreign file is an :class:`~pipeline.errors.InputError` naming it.

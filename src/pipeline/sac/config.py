@@ -17,6 +17,10 @@ class SACConfig:
     """Environment steps of training, over all parallel envs (the paper: 91K)."""
     steps: int = 40
     """T: steps per episode; the last one is terminal (the step index is in the observation)."""
+    action: str = "surface"
+    """SAC's third action component: ``surface`` (ours): the fraction of the way from the shape's
+    highest point along the plane's normal down to the target's; ``bounds`` (the paper's action
+    space): z within the object's bounds. Roll and pitch lie within the bounds either way."""
     seed: int = 0
     """Seeds SAC (``SAC(seed=...)``: network init, replay sampling, warm-up actions) and the envs
     (env ``i`` is reset with ``seed + i``; its generator then drives the cell's noise)."""
@@ -47,9 +51,15 @@ class SACConfig:
     probe_radius_mm: float = 3.0
     """A probe's height is the highest surface point within this xy distance (about twice the
     point spacing of a 2048-point cloud, so that a probe always sees several points)."""
-    overcut_penalty: float = 1000.0
-    """Reward cost of a step whose executed plane cuts the target, in shape-error units (mm^2),
-    as ``mpc.overcut_penalty``; rewards are divided by the initial shape error."""
+    overcut_penalty: float = 1.0
+    """Reward cost of a step whose executed plane cuts the target, in units of the initial
+    shape error: 1 costs what a whole episode can gain (rewards are the shape error's decrease
+    over the initial one). See :mod:`pipeline.sac.env` for why not the MPC's 1000 mm^2."""
+    eval_every: int = 5000
+    """Every this many steps, and at the end, the deterministic policy grinds ``eval_episodes``
+    episodes on an env of its own; the model kept is the best such snapshot (0: the final one)."""
+    eval_episodes: int = 2
+    """Episodes per snapshot evaluation (each from a fixed seed, so snapshots meet the same noise)."""
     log_every: int = 1000
     """Log the finished episodes' returns and the latest losses to MLflow every this many steps."""
     device: str = "auto"
@@ -60,6 +70,8 @@ class SACConfig:
     def validate(self) -> None:
         if not self.object:
             raise ValueError("sac.object must name an object")
+        if self.action not in ("surface", "bounds"):
+            raise ValueError(f"sac.action must be surface or bounds, got {self.action!r}")
         check_range("sac.total_steps", self.total_steps, 1, 100_000_000)
         check_range("sac.steps", self.steps, 1, 10_000)
         check_range("sac.seed", self.seed, 0, 2**31 - 1)
@@ -79,6 +91,8 @@ class SACConfig:
         check_range("sac.probes_per_side", self.probes_per_side, 1, 256)
         check_range("sac.probe_radius_mm", self.probe_radius_mm, 1e-6, 1000.0)
         check_range("sac.overcut_penalty", self.overcut_penalty, 0.0)
+        check_range("sac.eval_every", self.eval_every, 0, 100_000_000)
+        check_range("sac.eval_episodes", self.eval_episodes, 1, 10_000)
         check_range("sac.log_every", self.log_every, 1, 100_000_000)
         if self.device not in ("auto", "cpu", "cuda"):
             raise ValueError(f"sac.device must be auto, cpu or cuda, got {self.device!r}")

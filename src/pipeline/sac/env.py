@@ -8,12 +8,23 @@ It says how much material is left where, which is what the next plane depends on
 max over points, so it does not depend on their order, and it has a fixed size whatever the
 cloud's.
 
-Reward of a step: ``(e_before - e_after - penalty * overcut) / e_0``, with ``e`` the shape
+Reward of a step: ``(e_before - e_after) / e_0 - penalty * overcut``, with ``e`` the shape
 error (mm^2), ``e_0`` the initial one and ``overcut`` the executed plane's over-cut flag: the
-decrease of the MPC's cost ``d_CD + penalty * overcut``, in units of the initial error, so an
-episode's return is the fraction of the initial error removed, less the over-cuts.
+decrease of a cost ``d_CD + penalty * e_0 * overcut`` shaped as the MPC's, in units of the
+initial error, so an episode's return is the fraction of the initial error removed, less
+``penalty`` per over-cutting step. With ``penalty = 1`` an over-cut costs what a whole
+episode can gain; the MPC's own 1000 mm^2 (about 100 initial errors of object A) is an
+effectively infinite price for a planner that ranks candidates, but SAC's critics fit it by
+regression, and with it the learning curve swings between nearly finished and nearly untouched
+(final shape errors 1.6 to 9 mm^2 in one run).
 
-Actions: SAC's ``[-1, 1]^3`` mapped linearly onto the object's ``[roll, pitch, z]`` bounds.
+Actions (:class:`ActionMap`): SAC's ``[-1, 1]^3`` give roll and pitch linearly within the
+object's bounds; the third component is either z within its bounds (``bounds``, the paper's
+action space) or (``surface``, ours, as the MPC's surface sampling) the fraction ``f`` of the
+way from the current shape's highest point along the plane's normal down to the target's:
+``z = top - f (top - floor)``, so that ``f > 0`` always touches material and ``f <= 1`` never
+reaches into the target under the geometric model (the deviation lifts the plane; only its
+noise, 0.05 mm by default, can take it a little below).
 """
 
 from __future__ import annotations
@@ -25,6 +36,7 @@ import gymnasium as gym
 import numpy as np
 from scipy.spatial import cKDTree
 
+from pipeline.geometry import action_to_plane
 from pipeline.sim.env import GrindingEnv
 from pipeline.types import Cloud, FloatArray
 
@@ -137,34 +149,71 @@ def to_bounds(action: FloatArray, lower: FloatArray, upper: FloatArray) -> Float
     return lower + 0.5 * (a + 1.0) * (upper - lower)
 
 
+ACTION_MODES = ("surface", "bounds")
+"""How SAC's third action component names the plane's offset (see the module's docstring)."""
+
+
+@dataclass(frozen=True)
+class ActionMap:
+    """SAC's unit action and the observed shape -> the commanded plane ``[roll, pitch, z]``."""
+
+    mode: str
+    """``surface`` or ``bounds``."""
+    lower: FloatArray
+    """``(3,)`` the object's action bounds."""
+    upper: FloatArray
+    target: Cloud
+    """``(Dt, 3)`` target cloud (``surface``: its highest point along the normal is the floor)."""
+
+    def __post_init__(self) -> None:
+        if self.mode not in ACTION_MODES:
+            raise ValueError(f"action mode must be one of {ACTION_MODES}, got {self.mode!r}")
+
+    def __call__(self, unit: FloatArray, state: Cloud) -> FloatArray:
+        """``(3,)`` plane for the unit action ``(3,)`` on the observed ``state`` ``(D, 3)``,
+        within the bounds."""
+        action = to_bounds(unit, self.lower, self.upper)
+        if self.mode == "surface":
+            normal = action_to_plane(action)[0]
+            top = float((np.asarray(state, dtype=np.float64) @ normal).max())
+            floor = float((np.asarray(self.target, dtype=np.float64) @ normal).max())
+            f = 0.5 * (float(np.clip(unit[2], -1.0, 1.0)) + 1.0)
+            action[2] = np.clip(top - f * max(top - floor, 0.0), self.lower[2], self.upper[2])
+        return action
+
+
 def step_reward(before: float, after: float, overcut: bool, initial_error: float, penalty: float) -> float:
-    """``(before - after - penalty * overcut) / initial_error``: see the module's docstring."""
-    return (before - after - penalty * float(overcut)) / initial_error
+    """``(before - after) / initial_error - penalty * overcut``: see the module's docstring."""
+    return (before - after) / initial_error - penalty * float(overcut)
 
 
 class SACGrindingEnv(gym.Wrapper[np.ndarray, np.ndarray, FloatArray, FloatArray]):
-    """:class:`~pipeline.sim.env.GrindingEnv` as SAC sees it: probe observation, unit actions,
-    the shape-error reward; the ``T``-th step is terminal (the step index is observed, so the
-    task is a finite-horizon one and nothing is bootstrapped past it).
+    """:class:`~pipeline.sim.env.GrindingEnv` as SAC sees it: probe observation, unit actions
+    (mapped onto a plane by ``actions`` from the last observed cloud), the shape-error reward;
+    the ``T``-th step is terminal (the step index is observed, so the task is a finite-horizon
+    one and nothing is bootstrapped past it).
 
     The last step's ``info`` carries the episode's ``episode_return``, ``final_shape_error``
     and ``episode_overcuts``.
     """
 
     def __init__(
-        self, env: GrindingEnv, observation: ProbeObservation, overcut_penalty: float, initial_error: float
+        self,
+        env: GrindingEnv,
+        observation: ProbeObservation,
+        actions: ActionMap,
+        overcut_penalty: float,
+        initial_error: float,
     ) -> None:
         super().__init__(env)
         self.observe = observation
+        self.actions = actions
         self.overcut_penalty = float(overcut_penalty)
         self.initial_error = float(initial_error)
-        bounds = env.action_space
-        assert isinstance(bounds, gym.spaces.Box)
-        self.lower = np.asarray(bounds.low, dtype=np.float64)
-        self.upper = np.asarray(bounds.high, dtype=np.float64)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(observation.size,), dtype=np.float32)
         self._t = 0
+        self._cloud = np.empty((0, 3))
         self._error = float("nan")
         self._return = 0.0
         self._overcuts = 0
@@ -173,12 +222,14 @@ class SACGrindingEnv(gym.Wrapper[np.ndarray, np.ndarray, FloatArray, FloatArray]
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         cloud, info = self.env.reset(seed=seed, options=options)
+        self._cloud = cloud
         self._t, self._return, self._overcuts = 0, 0.0, 0
         self._error = float(info["shape_error"])
         return self.observe(cloud, 0), info
 
     def step(self, action: FloatArray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        cloud, _, _, _, info = self.env.step(to_bounds(action, self.lower, self.upper))
+        cloud, _, _, _, info = self.env.step(self.actions(action, self._cloud))
+        self._cloud = cloud
         after = float(info["shape_error"])
         overcut = bool(info["overcut"])
         reward = step_reward(self._error, after, overcut, self.initial_error, self.overcut_penalty)

@@ -1,14 +1,17 @@
 """The trained MFRL-SAC actor: stored in MLflow's pytorch flavour, loaded back as a Policy.
 
-What is stored is the deterministic actor (the mean action of SAC's squashed Gaussian, mapped
-onto the object's bounds) as a torch module, exported with ``torch.export`` (MLflow's ``pt2``
-format: a traced graph, no pickle), with a tensor signature ``(-1, M + 1) -> (-1, 3)`` and,
-in the MLmodel metadata, the observation's probes (:class:`~pipeline.sac.env.ProbeObservation`)
-and the bounds. Loading it needs neither stable-baselines3 nor the training code.
+What is stored is the deterministic actor (the mode of SAC's squashed Gaussian: the unit action
+in ``[-1, 1]^3``) as a torch module, exported with ``torch.export`` (MLflow's ``pt2`` format: a
+traced graph, no pickle), with a tensor signature ``(-1, M + 1) -> (-1, 3)`` and, in the MLmodel
+metadata, the observation's probes (:class:`~pipeline.sac.env.ProbeObservation`), the action
+mode and the bounds; the policy maps the unit action onto a plane with the same
+:class:`~pipeline.sac.env.ActionMap` as training did. Loading it needs neither
+stable-baselines3 nor the training code.
 """
 
 from __future__ import annotations
 
+import copy
 import json
 from dataclasses import dataclass
 from importlib.metadata import version
@@ -21,7 +24,7 @@ from torch import nn
 
 from pipeline.algorithms.policies import Decision
 from pipeline.errors import InputError
-from pipeline.sac.env import ProbeObservation
+from pipeline.sac.env import ACTION_MODES, ActionMap, ProbeObservation
 from pipeline.types import Cloud, FloatArray
 
 if TYPE_CHECKING:
@@ -45,29 +48,20 @@ def registered_name(object_name: str) -> str:
 
 
 class DeterministicActor(nn.Module):
-    """SAC's actor without its noise: ``obs (B, M + 1) -> [roll, pitch, z] (B, 3)`` in the bounds."""
+    """SAC's actor without its noise: ``obs (B, M + 1) -> unit action (B, 3)`` in ``[-1, 1]``."""
 
-    low: torch.Tensor
-    span: torch.Tensor
-
-    def __init__(self, model: SAC, lower: FloatArray, upper: FloatArray) -> None:
+    def __init__(self, model: SAC) -> None:
         super().__init__()
-        import copy
-
         actor = model.actor
         if actor.use_sde:
             raise ValueError("a gSDE actor is not supported")
         self.features = copy.deepcopy(actor.features_extractor).cpu()
         self.latent = copy.deepcopy(actor.latent_pi).cpu()
         self.mu = copy.deepcopy(actor.mu).cpu()
-        low, high = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
-        self.register_buffer("low", torch.as_tensor(low, dtype=torch.float32))
-        self.register_buffer("span", torch.as_tensor(high - low, dtype=torch.float32))
         self.eval()
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        unit = torch.tanh(self.mu(self.latent(self.features(obs))))  # the squashed Gaussian's mode
-        return self.low + 0.5 * (unit + 1.0) * self.span
+        return torch.tanh(self.mu(self.latent(self.features(obs))))  # the squashed Gaussian's mode
 
 
 def _metadata(observation: ProbeObservation, obj: PreparedObject, extra: dict[str, Any]) -> dict[str, Any]:
@@ -106,14 +100,15 @@ def save_actor(
     """Save the deterministic actor of ``model`` as an MLflow pytorch model at ``path`` (new)."""
     import mlflow.pytorch
 
-    module = DeterministicActor(model, obj.lower, obj.upper)
+    module = DeterministicActor(model)
     meta = _metadata(observation, obj, extra)
     mlflow.pytorch.save_model(module, str(path), **_model_kwargs(observation, meta))
     return module
 
 
-def log_actor(module: DeterministicActor, observation: ProbeObservation, obj: PreparedObject,
-              extra: dict[str, Any]) -> str:  # fmt: skip
+def log_actor(
+    module: DeterministicActor, observation: ProbeObservation, obj: PreparedObject, extra: dict[str, Any]
+) -> str:
     """Log the actor to the active MLflow run; returns its model URI."""
     import mlflow.pytorch
 
@@ -131,8 +126,10 @@ class LoadedSAC:
     """A trained MFRL-SAC actor with what it needs to act."""
 
     actor: Any
-    """Torch module ``(B, M + 1) float32 -> (B, 3)``: the action in physical units."""
+    """Torch module ``(B, M + 1) float32 -> (B, 3)``: the unit action."""
     observation: ProbeObservation
+    action_mode: str
+    """:data:`~pipeline.sac.env.ACTION_MODES`: how the unit action names a plane."""
     lower: FloatArray
     upper: FloatArray
     object: str
@@ -141,12 +138,11 @@ class LoadedSAC:
     data_steps: int
     """Environment steps it was trained on (the evaluation's ``data_steps``)."""
 
-    def action(self, obs: np.ndarray) -> FloatArray:
-        """``(3,)`` action for one observation ``(M + 1,)``, clipped to the bounds."""
+    def unit_action(self, obs: np.ndarray) -> FloatArray:
+        """``(3,)`` unit action in ``[-1, 1]`` for one observation ``(M + 1,)``."""
         with torch.no_grad():
             out = self.actor(torch.as_tensor(obs, dtype=torch.float32).reshape(1, -1))
-        a = np.asarray(out, dtype=np.float64).reshape(3)
-        return np.clip(a, self.lower, self.upper)
+        return np.clip(np.asarray(out, dtype=np.float64).reshape(3), -1.0, 1.0)
 
 
 def _local_model(path: Path) -> Path:
@@ -184,12 +180,15 @@ def load_sac(uri_or_path: str | Path) -> LoadedSAC:
         raise InputError(f"not an MFRL-SAC model (metadata method {meta.get('method')!r})", where)
     try:
         observation = ProbeObservation.from_dict(meta["observation"])
+        mode = str(meta["action"])
+        if mode not in ACTION_MODES:
+            raise ValueError(mode)
         lower = np.asarray(meta["lower"], dtype=np.float64).reshape(3)
         upper = np.asarray(meta["upper"], dtype=np.float64).reshape(3)
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(f"MFRL-SAC model metadata unreadable ({type(exc).__name__})", where) from None
     steps = int(meta.get("total_steps", -1))
-    return LoadedSAC(actor, observation, lower, upper, str(meta.get("object", "")), text, steps)
+    return LoadedSAC(actor, observation, mode, lower, upper, str(meta.get("object", "")), text, steps)
 
 
 def registered_uri(folder: Path) -> str:
@@ -221,13 +220,14 @@ class SACPolicy:
 
     name = METHOD
 
-    def __init__(self, model: LoadedSAC) -> None:
+    def __init__(self, model: LoadedSAC, actions: ActionMap) -> None:
         self.model = model
+        self.actions = actions
         self._t = 0
 
     def act(self, state: Cloud, rng: np.random.Generator) -> Decision:
         """``state``: the ``(D, 3)`` observed cloud before step ``t + 1``; ``rng`` is unused."""
-        action = self.model.action(self.model.observation(state, self._t))
+        action = self.actions(self.model.unit_action(self.model.observation(state, self._t)), state)
         self._t += 1
         return Decision(action, float("nan"), float("nan"), float("nan"), 0)
 
@@ -245,4 +245,4 @@ def sac_policy(model: LoadedSAC, obj: PreparedObject) -> SACPolicy:
             f"{model.source}: MFRL-SAC model trained on object {model.object!r} with bounds "
             f"{model.lower.tolist()}..{model.upper.tolist()}, not {obj.name!r}'s (re-run `grind sac-train`)"
         )
-    return SACPolicy(model)
+    return SACPolicy(model, ActionMap(model.action_mode, obj.lower, obj.upper, obj.target))

@@ -2,11 +2,12 @@
 
 Each variant is one data set, one training stage and one model folder
 (``models/directreg/<variant>/``), named as the paper names the method (``DirectReg-S``, ...).
-A variant marked ``long`` runs only with ``long_runs: true``; switched off, its data and
-training stages still run (DVC cannot skip a stage by a param) but write a small "not
-trained" marker in a second, and the evaluations leave the method out
-(:meth:`DirectRegConfig.methods_for`). Flipping ``long_runs`` changes a param those stages
-read, so ``dvc repro`` reruns them and whatever depends on their outputs.
+``variants`` are always trained; ``long_variants`` (DirectReg-L, -AB, -AC) only with
+``long_runs: true``. Switched off, their data and training stages still run (DVC cannot skip a
+stage by a param) but write a small "not trained" marker in a second, and the evaluations
+leave the methods out (:meth:`DirectRegConfig.methods_for`). In ``dvc.yaml`` the two are
+separate ``foreach`` groups and only the long ones read ``long_runs``, so flipping it reruns
+them (and what depends on their outputs), never DirectReg-S or -M.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from pipeline.config import check_range
 if TYPE_CHECKING:
     from pipeline.directreg.training import Architecture, Schedule
 
-VARIANT_KEYS = ("objects", "steps", "ae_epochs", "transition_epochs", "alias", "long")
+VARIANT_KEYS = ("objects", "steps", "ae_epochs", "transition_epochs", "alias")
 
 GENERALIZE_METHOD = "DirectReg-A"
 """The paper's DirectReg-A (91K steps of A, used on B and C): the model of the variant named by
@@ -28,7 +29,7 @@ GENERALIZE_METHOD = "DirectReg-A"
 
 @dataclass(frozen=True)
 class Variant:
-    """One entry of ``directreg.variants``."""
+    """One entry of ``directreg.variants`` or ``directreg.long_variants``."""
 
     name: str
     objects: tuple[str, ...]
@@ -42,29 +43,34 @@ class Variant:
     alias: str
     """Registry alias of the model, registered as ``directreg-<objects>``: ``directreg-A@M``."""
     long: bool = False
-    """Trained only with ``directreg.long_runs: true``."""
+    """One of ``long_variants``: trained only with ``directreg.long_runs: true``."""
 
     @property
     def registered_name(self) -> str:
         return "directreg-" + "".join(self.objects)
 
 
+def _variant(
+    objects: list[str], steps: int, ae_epochs: int, transition_epochs: int, alias: str
+) -> dict[str, Any]:
+    return {
+        "objects": objects, "steps": steps, "ae_epochs": ae_epochs,
+        "transition_epochs": transition_epochs, "alias": alias,
+    }  # fmt: skip
+
+
 def _default_variants() -> dict[str, Any]:
     return {
-        "DirectReg-S": {
-            "objects": ["A"],
-            "steps": 4500,
-            "ae_epochs": 30,
-            "transition_epochs": 100,
-            "alias": "S",
-        },
-        "DirectReg-M": {
-            "objects": ["A"],
-            "steps": 91000,
-            "ae_epochs": 2,
-            "transition_epochs": 8,
-            "alias": "M",
-        },
+        "DirectReg-S": _variant(["A"], 4500, 30, 100, "S"),
+        "DirectReg-M": _variant(["A"], 91000, 2, 8, "M"),
+    }
+
+
+def _default_long_variants() -> dict[str, Any]:
+    return {
+        "DirectReg-L": _variant(["A"], 910000, 1, 2, "L"),
+        "DirectReg-AB": _variant(["A", "B"], 91000, 2, 8, "M"),
+        "DirectReg-AC": _variant(["A", "C"], 91000, 2, 8, "M"),
     }
 
 
@@ -76,7 +82,7 @@ class DirectRegConfig:
     """N: points per cloud of the auto-encoder (the simulator's D subsampled)."""
     latent: int = 64
     """Size of the latent vector."""
-    encoder_widths: tuple[int, ...] = (64, 128, 256)
+    encoder_widths: tuple[int, ...] = (32, 64, 128)
     """PointNet's shared per-point MLP."""
     decoder_widths: tuple[int, ...] = (256, 512)
     """The decoder's hidden layers (its output is 3 N)."""
@@ -93,47 +99,58 @@ class DirectRegConfig:
     """Data seed: with the object's name and the episode number, every episode's."""
     episode_steps: int = 40
     """T of the random episodes (= evaluate.steps)."""
-    threads: int = 2
-    """torch CPU threads while generating, training and planning."""
-    overcut: str = "decoded"
-    """Over-cut rule of the planner: ``decoded`` (a decoded point moves into the target,
-    the issue's rule) or ``plane`` (the commanded plane cuts the target, as Geometric checks)."""
+    threads: int = 1
+    """torch CPU threads while training (on the 2-core machine, shared with other jobs, a batch
+    took 0.30 s on one thread and 0.96 s on two)."""
+    overcut: str = "plane"
+    """Over-cut rule of the planner (:mod:`pipeline.directreg.evaluator`): ``plane`` (the
+    commanded plane cuts the target: the check every method makes, Random included) or
+    ``decoded`` (a decoded point moves into the target). Measured on object A, DirectReg-M,
+    one 40-step run: ``decoded`` at 0.2 or 0.5 mm let 13-15 executed cuts ruin the part (up to
+    0.9 mm deep; the decoder's error, about 0.25 mm RMS per point, hides a 0.1 mm over-cut)
+    and cost 20 % more CPU per plan; ``plane`` cut none."""
     overcut_tolerance_mm: float = 0.5
     """``decoded``: how much deeper than the state's reconstruction a decoded point may go."""
     long_runs: bool = False
-    """Train the variants marked ``long`` (DirectReg-L, -AB, -AC)."""
+    """Also train ``long_variants`` (DirectReg-L, -AB, -AC)."""
     generalize_model: str = "DirectReg-M"
     """The variant whose model is DirectReg-A on the other objects."""
     variants: dict[str, Any] = field(default_factory=_default_variants)
-    """Variant name -> ``{objects, steps, ae_epochs, transition_epochs, alias, long}``."""
+    """Variant name -> ``{objects, steps, ae_epochs, transition_epochs, alias}``: always trained."""
+    long_variants: dict[str, Any] = field(default_factory=_default_long_variants)
+    """The same for the long runs, trained only with ``long_runs: true``."""
+
+    @property
+    def all_variants(self) -> dict[str, Any]:
+        return {**self.variants, **self.long_variants}
 
     def variant(self, name: str) -> Variant:
-        """The variant ``name``; a name not in ``variants`` is a ValueError naming the known ones."""
-        if name not in self.variants:
-            raise ValueError(f"directreg.variants has no {name!r} (known: {', '.join(self.variants)})")
-        raw = self.variants[name]
+        """The variant ``name``; an unknown name is a ValueError naming the known ones."""
+        known = self.all_variants
+        if name not in known:
+            raise ValueError(f"directreg has no variant {name!r} (known: {', '.join(known)})")
+        where = f"directreg.{'long_variants' if name in self.long_variants else 'variants'}.{name}"
+        raw = known[name]
         if not isinstance(raw, dict):
-            raise ValueError(f"directreg.variants.{name} must be a mapping")
+            raise ValueError(f"{where} must be a mapping")
         unknown = sorted(set(raw) - set(VARIANT_KEYS))
         if unknown:
-            raise ValueError(
-                f"unknown key 'directreg.variants.{name}.{unknown[0]}' (known: {', '.join(VARIANT_KEYS)})"
-            )
+            raise ValueError(f"unknown key '{where}.{unknown[0]}' (known: {', '.join(VARIANT_KEYS)})")
         try:
             v = Variant(
                 name=name, objects=tuple(str(o) for o in raw["objects"]), steps=int(raw["steps"]),
                 ae_epochs=int(raw["ae_epochs"]), transition_epochs=int(raw["transition_epochs"]),
-                alias=str(raw["alias"]), long=bool(raw.get("long", False)),
+                alias=str(raw["alias"]), long=name in self.long_variants,
             )  # fmt: skip
         except KeyError as exc:
-            raise ValueError(f"directreg.variants.{name}.{exc.args[0]} is required") from None
+            raise ValueError(f"{where}.{exc.args[0]} is required") from None
         except (TypeError, ValueError):
-            raise ValueError(f"directreg.variants.{name} has a value of the wrong type") from None
+            raise ValueError(f"{where} has a value of the wrong type") from None
         if not v.objects:
-            raise ValueError(f"directreg.variants.{name}.objects must not be empty")
-        check_range(f"directreg.variants.{name}.steps", v.steps, 1, 100_000_000)
-        check_range(f"directreg.variants.{name}.ae_epochs", v.ae_epochs, 0, 100_000)
-        check_range(f"directreg.variants.{name}.transition_epochs", v.transition_epochs, 0, 100_000)
+            raise ValueError(f"{where}.objects must not be empty")
+        check_range(f"{where}.steps", v.steps, 1, 100_000_000)
+        check_range(f"{where}.ae_epochs", v.ae_epochs, 0, 100_000)
+        check_range(f"{where}.transition_epochs", v.transition_epochs, 0, 100_000)
         return v
 
     def enabled(self, name: str) -> bool:
@@ -148,10 +165,10 @@ class DirectRegConfig:
         train = self.variant(self.generalize_model).objects[0]
         out: dict[str, str] = {}
         if object_name == train:
-            out = {n: n for n in self.variants if self.variant(n).objects == (train,)}
+            out = {n: n for n in self.all_variants if self.variant(n).objects == (train,)}
         else:
             out[GENERALIZE_METHOD] = self.generalize_model
-            out.update({n: n for n in self.variants if self.variant(n).objects == (train, object_name)})
+            out.update({n: n for n in self.all_variants if self.variant(n).objects == (train, object_name)})
         return {m: v for m, v in out.items() if self.enabled(v)}
 
     def architecture(self) -> Architecture:
@@ -186,7 +203,14 @@ class DirectRegConfig:
             raise ValueError(f"directreg.overcut must be decoded or plane, got {self.overcut!r}")
         if not isinstance(self.variants, dict) or not self.variants:
             raise ValueError("directreg.variants must be a non-empty mapping")
-        for name in self.variants:
+        if not isinstance(self.long_variants, dict):
+            raise ValueError("directreg.long_variants must be a mapping")
+        both = sorted(set(self.variants) & set(self.long_variants))
+        if both:
+            raise ValueError(f"directreg: {both[0]!r} is in both variants and long_variants")
+        for name in self.all_variants:
             self.variant(name)
         if self.generalize_model not in self.variants:
-            raise ValueError(f"directreg.generalize_model {self.generalize_model!r} is not a variant")
+            raise ValueError(
+                f"directreg.generalize_model {self.generalize_model!r} is not one of directreg.variants"
+            )

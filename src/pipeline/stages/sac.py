@@ -1,11 +1,13 @@
 """``grind sac-train``: MFRL-SAC, model-free Soft Actor-Critic on the grinding env (paper, VI-B).
 
 Writes, into ``--out-dir`` (replaced whole, atomically, so a failed run leaves the last good
-model): ``model.zip`` (the whole SB3 agent: actor, critics, optimisers, for inspection or
-further training), ``actor/`` (the deterministic actor in MLflow's pytorch flavour, which the
-evaluation loads), ``learning_curve.csv`` and ``registered.json`` (the actor's registered
-name, version and alias). One MLflow run holds the training: episode returns, final shape
-errors, over-cuts and the losses every ``sac.log_every`` steps, and the registered actor.
+model): ``model.zip`` (the SB3 agent with the kept snapshot's weights: actor, critics,
+optimisers, for inspection or further training), ``actor/`` (its deterministic actor in MLflow's
+pytorch flavour, which the evaluation loads), ``learning_curve.csv``, ``snapshots.csv`` (the
+snapshot evaluations, :mod:`pipeline.sac.train`) and ``registered.json`` (the actor's
+registered name, version and alias, the kept snapshot's step). One MLflow run holds the
+training: episode returns, final shape errors, over-cuts and the losses every
+``sac.log_every`` steps, the snapshot evaluations, and the registered actor.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ def command(
     import pandas as pd
     import torch
 
-    from pipeline.sac.env import SACGrindingEnv, make_observation
+    from pipeline.sac.env import ActionMap, SACGrindingEnv, make_observation
     from pipeline.sac.policy import ALIAS, METHOD, REGISTERED, log_actor, registered_name, save_actor
     from pipeline.sac.train import train_sac
     from pipeline.sim.env import GrindingEnv
@@ -55,10 +57,11 @@ def command(
     except ValueError as exc:
         raise InputError(str(exc), clouds_dir / cfg.object) from None
     initial_error = obj.initial_error
+    actions = ActionMap(cfg.action, obj.lower, obj.upper, obj.target)
 
     def make_env(i: int) -> SACGrindingEnv:
         env = GrindingEnv(obj.initial, obj.target, sim_cfg, obj.lower, obj.upper, cfg.steps)
-        return SACGrindingEnv(env, observation, cfg.overcut_penalty, initial_error)
+        return SACGrindingEnv(env, observation, actions, cfg.overcut_penalty, initial_error)
 
     config = {"sac": as_dict(cfg), "sim": as_dict(sim_cfg)}
     name = registered_name(cfg.object)
@@ -81,19 +84,31 @@ def command(
         )
         model = trained.model
         model.save(tmp / "model.zip")
-        extra = {"total_steps": int(model.num_timesteps), "seed": cfg.seed, "run_id": run.info.run_id}
+        tracking.log_step("best_step", float(trained.best_step), int(model.num_timesteps))
+        extra = {
+            "action": cfg.action, "total_steps": int(model.num_timesteps), "seed": cfg.seed,
+            "best_step": trained.best_step, "eval_steps": trained.eval_steps, "run_id": run.info.run_id,
+        }  # fmt: skip
         actor = save_actor(model, observation, obj, tmp / "actor", extra)
         version = tracking.register_csdm(log_actor(actor, observation, obj, extra), name, ALIAS)
         pd.DataFrame(trained.curve).to_csv(tmp / "learning_curve.csv", index=False)
+        pd.DataFrame(trained.evals, columns=["step", "eval_return", "eval_final_shape_error"]).to_csv(
+            tmp / "snapshots.csv", index=False
+        )
         registered = {
             "name": name, "version": version, "alias": ALIAS, "object": cfg.object,
             "run_id": run.info.run_id, "total_steps": int(model.num_timesteps), "seed": cfg.seed,
-            "device": str(model.device),
+            "best_step": trained.best_step, "eval_steps": trained.eval_steps, "device": str(model.device),
         }  # fmt: skip
         (tmp / REGISTERED).write_text(json.dumps(registered, indent=2) + "\n", encoding="utf-8")
-    last = trained.curve[-1] if trained.curve else {}
+    best = next((e for e in trained.evals if e["step"] == trained.best_step), None)
+    kept = (
+        f"kept the snapshot of step {trained.best_step} (return {best['eval_return']:.3f}, final shape "
+        f"error {best['eval_final_shape_error']:.3f}; {trained.eval_steps} evaluation steps)"
+        if best is not None
+        else "kept the final weights"
+    )
     console.print(
-        f"sac-train: {int(model.num_timesteps)} steps on {model.device}; last window's return "
-        f"{last.get('episode_return', float('nan')):.3f}, final shape error "
-        f"{last.get('final_shape_error', float('nan')):.3f}; registered {name} v{version} as @{ALIAS}"
+        f"sac-train: {int(model.num_timesteps)} steps on {model.device}; {kept}; "
+        f"registered {name} v{version} as @{ALIAS}"
     )
