@@ -187,6 +187,8 @@ stages:
       - data/clouds
       - src/pipeline/stages/robot_collect.py
       - src/pipeline/stages/robot_config.py
+      - src/pipeline/stages/cell_setup.py
+      - src/pipeline/stages/cell_cost.py
       - src/pipeline/algorithms/cell_lab.py
       - src/pipeline/algorithms/cell_session.py
       - src/pipeline/perception
@@ -223,6 +225,8 @@ stages:
       - data/robot/collect/seed${item.seed}.parquet
       - src/pipeline/stages/robot_mbrl.py
       - src/pipeline/stages/robot_config.py
+      - src/pipeline/stages/cell_setup.py
+      - src/pipeline/stages/cell_cost.py
       - src/pipeline/algorithms
       - src/pipeline/perception
       - src/pipeline/models
@@ -265,6 +269,8 @@ stages:
         - models/robot/${robot.object}
         - src/pipeline/stages/robot_evaluate.py
         - src/pipeline/stages/robot_config.py
+        - src/pipeline/stages/cell_setup.py
+        - src/pipeline/stages/cell_cost.py
         - src/pipeline/algorithms
         - src/pipeline/perception
         - src/pipeline/models

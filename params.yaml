@@ -217,7 +217,10 @@ cell_planning:
   steps: 30                   # T (paper, real robot)
   random_volume_range_mm: [0.1, 2.0]   # V_geom range of random initial cuts (paper, real robot)
   finish_improvement_mm2: 0.002        # finished when no plane lowers the shape error by more
-  stop_price: 10.0            # safety price of one protective stop on a cell, mm^2 (about half A's visible initial error)
+  stop_cost: constant         # constant: + stop_penalty x P(stop) per step; expected: the simulation's form with
+                              # stop_price (on the robot cell it got Proposed stuck on stops: src/pipeline/stages/cell_cost.py)
+  stop_penalty: 1000.0        # constant only
+  stop_price: 10.0            # expected only: safety price of one stop on a cell, mm^2 (about half A's visible initial error)
 
 # The virtual robot cell (src/pipeline/sim/robot_cell.py), after the paper's robot experiment.
 # Fixed before any method is evaluated. F_n = k / S_g * V (1 + gamma V) (A / A_ref)^zeta with V the

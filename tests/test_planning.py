@@ -520,3 +520,20 @@ def test_train_csdm_learns_the_stop_from_the_stopped_rows():
     np.testing.assert_array_equal(never.stop_probability(feats, acts), 0.0)
     assert off.stop is None
     np.testing.assert_array_equal(off.stop_probability(feats, acts), 0.0)
+
+
+def test_a_cells_constant_stop_term_adds_the_penalty_to_the_papers_cost(workpiece):
+    """ConstantStopEvaluator (a cell's `stop_cost: constant`): the paper's cost plus 1000 x the
+    mean predicted stop probability over the horizon; with the stop term off, the paper's cost."""
+    from pipeline.stages.cell_cost import ConstantStopEvaluator
+
+    initial, target = workpiece
+    z = np.linspace(14.5, 20.0, 12)
+    planes = np.c_[np.zeros((len(z), 2)), z][:, None, :].repeat(2, axis=1)
+    dev = GeometricWithTrueStop()
+    const = ConstantStopEvaluator(target, backend="fast", stop_penalty=1000.0)
+    paper = RolloutEvaluator(target, backend="fast").evaluate(initial, planes, dev, 0.0, stops=False)
+    got = const.evaluate(initial, planes, dev, 0.0)
+    np.testing.assert_allclose(got.costs, paper.costs + 1000.0 * paper.stop.mean(axis=1))
+    assert (paper.stop > 0).any()
+    np.testing.assert_allclose(const.evaluate(initial, planes, dev, 0.0, stops=False).costs, paper.costs)
