@@ -175,6 +175,193 @@ stages:
       - reports/timings/planners.json:
           cache: false
 
+  sac-train:
+    cmd: >-
+      grind sac-train --params params.yaml --clouds-dir data/clouds --out-dir models/sac/MFRL-SAC
+      --timing reports/timings/sac-train.json
+    deps:
+      - data/clouds
+      - src/pipeline/sac
+      - src/pipeline/stages/sac.py
+      - src/pipeline/sim
+      - src/pipeline/geometry
+    params:
+      - sac
+      - sim
+    outs:
+      - models/sac/MFRL-SAC
+      - reports/timings/sac-train.json:
+          cache: false
+
+  # DirectReg: one data set, one training and one model folder per variant. directreg.variants (S, M)
+  # always; directreg.long_variants (L, AB, AC) write a "skipped" marker in a second unless
+  # directreg.long_runs is true. Only the long groups read long_runs: flipping it reruns them (and what
+  # depends on their outputs), never S or M.
+  directreg-data:
+    foreach: ${directreg.variants}
+    do:
+      cmd: >-
+        grind directreg-data --params params.yaml --clouds-dir data/clouds --variant ${key}
+        --out data/directreg/${key}.npz --timing reports/timings/directreg-data-${key}.json
+      deps:
+        - data/clouds
+        - src/pipeline/stages/directreg_data.py
+        - src/pipeline/stages/directreg_config.py
+        - src/pipeline/directreg/dataset.py
+        - src/pipeline/directreg/storage.py
+        - src/pipeline/sim
+        - src/pipeline/geometry
+      params:
+        - directreg.variants.${key}
+        - directreg.points
+        - directreg.episode_steps
+        - directreg.data_seed
+        - sim
+      outs:
+        - data/directreg/${key}.npz
+        - reports/timings/directreg-data-${key}.json:
+            cache: false
+
+  directreg-train:
+    foreach: ${directreg.variants}
+    do:
+      cmd: >-
+        grind directreg-train --params params.yaml --variant ${key} --data data/directreg/${key}.npz
+        --out-dir models/directreg/${key} --metrics reports/directreg/${key}.json
+        --timing reports/timings/directreg-train-${key}.json
+      deps:
+        - data/directreg/${key}.npz
+        - src/pipeline/stages/directreg_train.py
+        - src/pipeline/stages/directreg_config.py
+        - src/pipeline/directreg
+      params:
+        - directreg.variants.${key}
+        - directreg.points
+        - directreg.latent
+        - directreg.encoder_widths
+        - directreg.decoder_widths
+        - directreg.transition_widths
+        - directreg.batch_size
+        - directreg.learning_rate
+        - directreg.val_fraction
+        - directreg.seed
+        - directreg.threads
+        - directreg.overcut
+        - directreg.overcut_tolerance_mm
+      outs:
+        - models/directreg/${key}
+        - reports/timings/directreg-train-${key}.json:
+            cache: false
+        - reports/directreg/${key}.json:
+            cache: false
+
+  directreg-data-long:
+    foreach: ${directreg.long_variants}
+    do:
+      cmd: >-
+        grind directreg-data --params params.yaml --clouds-dir data/clouds --variant ${key}
+        --out data/directreg/${key}.npz --timing reports/timings/directreg-data-${key}.json
+      deps:
+        - data/clouds
+        - src/pipeline/stages/directreg_data.py
+        - src/pipeline/stages/directreg_config.py
+        - src/pipeline/directreg/dataset.py
+        - src/pipeline/directreg/storage.py
+        - src/pipeline/sim
+        - src/pipeline/geometry
+      params:
+        - directreg.long_variants.${key}
+        - directreg.points
+        - directreg.episode_steps
+        - directreg.data_seed
+        - directreg.long_runs
+        - sim
+      outs:
+        - data/directreg/${key}.npz
+        - reports/timings/directreg-data-${key}.json:
+            cache: false
+
+  directreg-train-long:
+    foreach: ${directreg.long_variants}
+    do:
+      cmd: >-
+        grind directreg-train --params params.yaml --variant ${key} --data data/directreg/${key}.npz
+        --out-dir models/directreg/${key} --metrics reports/directreg/${key}.json
+        --timing reports/timings/directreg-train-${key}.json
+      deps:
+        - data/directreg/${key}.npz
+        - src/pipeline/stages/directreg_train.py
+        - src/pipeline/stages/directreg_config.py
+        - src/pipeline/directreg
+      params:
+        - directreg.long_variants.${key}
+        - directreg.points
+        - directreg.latent
+        - directreg.encoder_widths
+        - directreg.decoder_widths
+        - directreg.transition_widths
+        - directreg.batch_size
+        - directreg.learning_rate
+        - directreg.val_fraction
+        - directreg.seed
+        - directreg.threads
+        - directreg.overcut
+        - directreg.overcut_tolerance_mm
+        - directreg.long_runs
+      outs:
+        - models/directreg/${key}
+        - reports/timings/directreg-train-${key}.json:
+            cache: false
+        - reports/directreg/${key}.json:
+            cache: false
+
+  # The learned baselines on every object, paired run by run with Proposed's evaluation runs:
+  # DirectReg-S/M (-L) and MFRL-SAC on A; DirectReg-A (-AB/-AC) on B and C.
+  baselines:
+    foreach: ${baselines.objects}
+    do:
+      cmd: >-
+        grind baselines --params params.yaml --object ${item} --clouds-dir data/clouds --reports-dir reports
+        --directreg-dir models/directreg --sac-dir models/sac/MFRL-SAC
+        --headline-dir reports/headline/baselines-${item} --timing reports/timings/baselines-${item}.json
+      deps:
+        - data/clouds
+        - models/directreg
+        - models/sac/MFRL-SAC
+        - reports/metrics/${item}.json
+        - reports/runs/${item}.parquet
+        - src/pipeline/stages/baselines.py
+        - src/pipeline/stages/evaluate.py
+        - src/pipeline/stages/directreg_config.py
+        - src/pipeline/directreg
+        - src/pipeline/sac
+        - src/pipeline/algorithms
+        - src/pipeline/planning
+        - src/pipeline/geometry
+        - src/pipeline/sim
+      params:
+        - baselines
+        - directreg
+        - sac.object
+        - evaluate
+        - generalize
+        - mbrl.seeds
+        - mpc
+        - sim
+      outs:
+        - reports/runs/baselines-${item}.parquet
+        - reports/shapes/baselines-${item}
+        - reports/timings/baselines-${item}.json:
+            cache: false
+        - reports/metrics/baselines-${item}.json:
+            cache: false
+      metrics:
+        - reports/headline/baselines-${item}:
+            cache: false
+      plots:
+        - reports/curves/baselines-${item}.csv:
+            cache: false
+
   # The paper's robot experiment on the virtual robot cell: every session a bag, ingested.
   robot-collect:
     matrix:
@@ -340,6 +527,7 @@ plots:
       x: step
       y:
         reports/curves/A.csv: [Random, Geometric, Proposed, Proposed-GT, reference_line]
+        reports/curves/baselines-A.csv: [DirectReg-S, DirectReg-M, MFRL-SAC]
       x_label: step
       y_label: shape error (Chamfer, mm^2)
   - task-B:
@@ -347,6 +535,7 @@ plots:
       x: step
       y:
         reports/curves/B.csv: [Random, Geometric, Proposed, Proposed-GT, reference_line]
+        reports/curves/baselines-B.csv: [DirectReg-A]
       x_label: step
       y_label: shape error (Chamfer, mm^2)
   - task-C:
@@ -354,6 +543,7 @@ plots:
       x: step
       y:
         reports/curves/C.csv: [Random, Geometric, Proposed, Proposed-GT, reference_line]
+        reports/curves/baselines-C.csv: [DirectReg-A]
       x_label: step
       y_label: shape error (Chamfer, mm^2)
   - robot-A:

@@ -13,7 +13,8 @@ collect: {object: A, n_init: 6, volume_range_mm: [0.0, 4.0]}
 mbrl: {seeds: [0, 1, 2], alphas: [3.0], n_episodes: 2, steps: 3}
 evaluate: {object: A, alpha: 3.0, steps: 3, runs: 6, seed: 1000, first_step_plannings: 3}
 generalize: {objects: [B, C], alpha: 3.0, steps: 3, runs_per_model: 2, seed: 2000}
-sac: {total_steps: 300, steps: 3, n_envs: 2, learning_starts: 50, batch_size: 32, net_arch: [16, 16], probes_per_side: 4, eval_every: 100, log_every: 100}
+sac: {object: A, total_steps: 300, steps: 3, n_envs: 2, learning_starts: 50, batch_size: 32, net_arch: [16, 16], probes_per_side: 4, eval_every: 100, log_every: 100}
+baselines: {objects: [A, B, C]}
 planners: {object: A, budgets: [8, 16], planners: [random_shooting, cem, icem, mppi], runs: 2, steps: 2}
 directreg:
   points: 32

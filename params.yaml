@@ -151,6 +151,11 @@ generalize:
   methods: [Random, Geometric, Proposed, Proposed-surface, Proposed-paper, Proposed-GT]
   overcut_tolerance_mm: 0.1   # a cut this shallow into the target is within a 3D printer's layer and sanding; deeper ruins the part
 
+# The learned baselines' evaluation (grind baselines): on each object, as many runs with the same
+# seeds as the other methods there (evaluate on the training object, generalize elsewhere).
+baselines:
+  objects: [A, B, C]
+
 # MFRL-SAC (paper, section VI-B): stable-baselines3's Soft Actor-Critic, model-free, on the
 # simulator's Gymnasium env (src/pipeline/sac). Observation: the surface's height above the
 # target at probes_per_side^2 probes, plus t/T; reward: the decrease of the shape error over the
@@ -217,10 +222,11 @@ cell_planning:
   steps: 30                   # T (paper, real robot)
   random_volume_range_mm: [0.1, 2.0]   # V_geom range of random initial cuts (paper, real robot)
   finish_improvement_mm2: 0.002        # finished when no plane lowers the shape error by more
-  stop_cost: constant         # constant: + stop_penalty x P(stop) per step; expected: the simulation's form with
-                              # stop_price (on the robot cell it got Proposed stuck on stops: src/pipeline/stages/cell_cost.py)
+  stop_cost: survival         # survival: the expected cost weighed over the horizon by P(no stop yet), stop_price per stop;
+                              # expected: the simulation's step-level form (on the robot cell it got Proposed stuck on
+                              # stops); constant: + stop_penalty x P(stop) per step (src/pipeline/stages/cell_cost.py)
   stop_penalty: 1000.0        # constant only
-  stop_price: 10.0            # expected only: safety price of one stop on a cell, mm^2 (about half A's visible initial error)
+  stop_price: 10.0            # expected and survival: safety price of one stop on a cell, mm^2 (about half A's visible initial error)
 
 # The virtual robot cell (src/pipeline/sim/robot_cell.py), after the paper's robot experiment.
 # Fixed before any method is evaluated. F_n = k / S_g * V (1 + gamma V) (A / A_ref)^zeta with V the

@@ -67,8 +67,16 @@ def test_repro_makes_every_output(project: tuple[Path, dict[str, str]]) -> None:
         ["prepare", "collect-seed0", "collect-seed1", "collect-seed2", "mbrl-seed0-alpha3.0",
          "mbrl-seed1-alpha3.0", "mbrl-seed2-alpha3.0", "evaluate", "generalize-B", "generalize-C", "planners",
          "robot-collect-seed0", "robot-mbrl-6in-seed0", "robot-mbrl-2in-seed0", "robot-evaluate-A",
-         "robot-evaluate-B"]
+         "robot-evaluate-B", "sac-train", "directreg-data-DirectReg-S", "directreg-data-DirectReg-M",
+         "directreg-train-DirectReg-S", "directreg-train-DirectReg-M", "baselines-A", "baselines-B",
+         "baselines-C",
+         *(f"directreg-{step}-DirectReg-{v}" for step in ("data", "train") for v in ("L", "AB", "AC"))]
     )  # fmt: skip
+    baselines = json.loads((work / "reports/metrics/baselines-A.json").read_text())
+    assert {"DirectReg-S", "DirectReg-M", "MFRL-SAC"} <= set(baselines)
+    assert baselines["DirectReg-M"]["p_value_vs_proposed"] is not None
+    assert {"DirectReg-A"} <= set(json.loads((work / "reports/metrics/baselines-B.json").read_text()))
+    assert "Learned baselines and data efficiency" in (work / "reports/report.md").read_text()
     for name in ("A", "B"):
         metrics = json.loads((work / f"reports/metrics/robot-{name}.json").read_text())
         assert {"Random", "Geometric", "Proposed", "Proposed-2in", "reference_line"} <= set(metrics)
@@ -113,7 +121,15 @@ def test_plots_show_draws_one_line_per_method(project: tuple[Path, dict[str, str
     assert any(key.startswith("reports/mbrl/") for key in plots)
     assert any(key.startswith("reports/robot/mbrl/") for key in plots)
     spec = json.dumps(plots["task-A"])
-    for method in ("Random", "Geometric", "Proposed", "Proposed-GT", "reference_line"):
+    for method in (
+        "Random",
+        "Geometric",
+        "Proposed",
+        "Proposed-GT",
+        "reference_line",
+        "DirectReg-M",
+        "MFRL-SAC",
+    ):
         assert method in spec
 
 

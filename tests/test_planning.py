@@ -537,3 +537,58 @@ def test_a_cells_constant_stop_term_adds_the_penalty_to_the_papers_cost(workpiec
     np.testing.assert_allclose(got.costs, paper.costs + 1000.0 * paper.stop.mean(axis=1))
     assert (paper.stop > 0).any()
     np.testing.assert_allclose(const.evaluate(initial, planes, dev, 0.0, stops=False).costs, paper.costs)
+
+
+def test_survival_cost_by_hand_and_the_step_level_form_at_one_step():
+    """Two steps, P = 0.5 then 0.2, shape 10 -> 6 -> 3, price 1: S = 1, 0.5, 0.4. After step 1:
+    0.5 x 6 + 0.5 x 10 = 8, plus 0.5 x 1; after step 2: 0.4 x 3 + 0.5 x 10 + 0.1 x 6 = 6.8, plus
+    0.1 x 1. Mean (8.5 + 6.9) / 2 = 7.7. With one step it is the step-level expected form."""
+    from pipeline.stages.cell_cost import survival_costs
+
+    chamfer = np.array([[6.0, 3.0]])
+    stop = np.array([[0.5, 0.2]])
+    got = survival_costs(chamfer, stop, 10.0, 1.0, np.zeros((1, 2)))
+    assert got[0] == pytest.approx(7.7)
+    rng = np.random.default_rng(3)
+    c, p = rng.uniform(0, 10, (20, 1)), rng.uniform(0, 1, (20, 1))
+    step_level = (1 - p[:, 0]) * c[:, 0] + p[:, 0] * (10.0 + 2.0)
+    np.testing.assert_allclose(survival_costs(c, p, 10.0, 2.0, np.zeros((20, 1))), step_level)
+
+
+def test_survival_cost_prices_a_likely_stop_by_the_steps_it_makes_unreachable():
+    """A first plane that stops 90 % of the time, with a large gain promised after it, against a
+    safe sequence of smaller gains: the step-level form ranks the risky one first (its later steps
+    assume the cut went through), the survival form the safe one."""
+    from pipeline.planning.rollout import Penalties, assemble, empty_outcomes
+    from pipeline.stages.cell_cost import survival_costs
+
+    out = empty_outcomes(2, 3)
+    out.chamfer[:] = [[9.0, 1.0, 0.5], [8.0, 6.0, 4.0]]  # risky, safe
+    out.stop[:] = [[0.9, 0.0, 0.0], [0.0, 0.0, 0.0]]
+    for name in ("variance", "deviation", "features", "overcut"):
+        getattr(out, name)[:] = 0
+    out.commanded_z[:] = 0.0
+    step_level = assemble(out, 10.0, 0.0, Penalties(1000.0, 1.0)).costs
+    survival = survival_costs(out.chamfer, out.stop, 10.0, 1.0, np.zeros((2, 3)))
+    assert step_level[0] < step_level[1]
+    assert survival[1] < survival[0]
+
+
+def test_a_cells_survival_stop_term_matches_survival_costs_on_rollouts(workpiece):
+    """SurvivalStopEvaluator (`stop_cost: survival`): the rollout's outcomes scored by
+    survival_costs; with the stop term off, the paper's cost."""
+    from pipeline.stages.cell_cost import SurvivalStopEvaluator, survival_costs
+
+    initial, target = workpiece
+    z = np.linspace(14.5, 20.0, 12)
+    planes = np.c_[np.zeros((len(z), 2)), z][:, None, :].repeat(2, axis=1)
+    dev = GeometricWithTrueStop()
+    ev = SurvivalStopEvaluator(target, backend="fast", stop_price=3.0)
+    paper = RolloutEvaluator(target, backend="fast").evaluate(initial, planes, dev, 0.0, stops=False)
+    got = ev.evaluate(initial, planes, dev, 0.0)
+    extra = 1000.0 * paper.overcut
+    np.testing.assert_allclose(
+        got.costs, survival_costs(paper.chamfer, paper.stop, paper.start_error, 3.0, extra)
+    )
+    assert (paper.stop > 0).any()
+    np.testing.assert_allclose(ev.evaluate(initial, planes, dev, 0.0, stops=False).costs, paper.costs)

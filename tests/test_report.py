@@ -638,3 +638,41 @@ def test_stuck_runs_are_ten_stops_in_a_row() -> None:
     stops, stuck, n = stops_per_run(frame, "M")
     assert (stuck, n) == (1, 3)
     assert stops == pytest.approx((10 + 9 + 12) / 3)
+
+
+def _write_baselines(rep: Path, reference_line: float) -> None:
+    entries = {}
+    for method, final, data in (("DirectReg-S", 1.2, 4500), ("MFRL-SAC", 1.4, 91000)):
+        entry = _method_metrics("Proposed")
+        entry.update(final_shape_error_mean=final, data_steps=data, p_value_vs_proposed=0.004)
+        entries[method] = entry
+    doc = {**entries, "reference_line": reference_line, "object": "A", "initial_shape_error": 1.5}
+    (rep / "metrics" / "baselines-A.json").write_text(json.dumps(doc), encoding="utf-8")
+    curves = pd.DataFrame({"step": np.arange(T + 1)})
+    for method, final in (("DirectReg-S", 1.2), ("MFRL-SAC", 1.4)):
+        curves[method] = np.linspace(1.5, final, T + 1)
+        curves[f"{method}_std"] = 0.02
+    curves["reference_line"] = reference_line
+    curves.to_csv(rep / "curves" / "baselines-A.csv", index=False)
+    runs = _runs()
+    runs = runs[runs["method"] == "Proposed"].assign(method="DirectReg-S")
+    runs.to_parquet(rep / "runs" / "baselines-A.parquet", index=False)
+
+
+def test_report_merges_the_learned_baselines_and_draws_their_data_efficiency(run_dir: Path) -> None:
+    rep = run_dir / "reports"
+    _write_baselines(rep, 1.15 * FINAL["Proposed-GT"])
+    result = _invoke(run_dir)
+    assert result.exit_code == 0, result.output
+    page = _parse(rep / "report.html")
+    assert "baselines" in page.tables
+    assert (rep / "figures" / "data-efficiency.png").is_file()
+    text = (rep / "report.md").read_text(encoding="utf-8")
+    assert "| A | DirectReg-S | 4500 | 1.2" in text
+    assert "DirectReg-S (not run)" not in text  # the t = 1 table now has its row
+    assert "object B: no learned baselines" in text
+
+
+def test_baselines_measured_on_another_line_fail_in_one_line(run_dir: Path) -> None:
+    _write_baselines(run_dir / "reports", 2.0)
+    _assert_clean_failure(_invoke(run_dir), "metrics/baselines-A.json")

@@ -32,6 +32,10 @@ STAGES: dict[str, tuple[str, str]] = {
     "sac-train": ("pipeline.stages.sac", "Train MFRL-SAC (model-free Soft Actor-Critic), logged to MLflow."),
     "evaluate": ("pipeline.stages.evaluate", "Compare the methods on the training object."),
     "generalize": ("pipeline.stages.generalize", "Use the learned CSDM unchanged on other objects."),
+    "baselines": (
+        "pipeline.stages.baselines",
+        "DirectReg and MFRL-SAC on one object, paired with Proposed's runs.",
+    ),
     "planners": ("pipeline.stages.planners", "Final shape error against the sample budget, per planner."),
     "report": ("pipeline.stages.report", "Build reports/report.html and its Markdown twin."),
     "render": ("pipeline.stages.render", "Draw an object or a saved cloud as a PNG."),

@@ -15,7 +15,7 @@ from typing import Any
 
 import pandas as pd
 
-from pipeline.report import beyond, claims, figures, paper, robot, robot_tables, tables
+from pipeline.report import baselines, beyond, claims, figures, paper, robot, robot_tables, tables
 from pipeline.report.page import (
     FigureItem,
     Item,
@@ -54,6 +54,7 @@ SECTIONS = (
     ("first-actions", "First cutting surface"),
     ("renders", "Final shapes"),
     ("paper-comparison", "Against the paper"),
+    baselines.SECTION,
     beyond.PAPER_METHOD_SECTION,
     beyond.IDLE_SECTION,
     beyond.PLANNERS_SECTION,
@@ -364,6 +365,8 @@ def build_report(inputs: ReportInputs) -> Report:
             ),
             TableItem("paper-comparison", "Orderings of the paper against this run", comparison),
         ],
+        baselines.SECTION[0]: baselines.baselines_items(inputs.metrics, inputs.runs, inputs.training_object)
+        + _missing(inputs, baselines.SECTION[0]),
         beyond.PAPER_METHOD_SECTION[0]: beyond.paper_method_items(inputs.metrics, inputs.runs),
         beyond.IDLE_SECTION[0]: beyond.idle_items(inputs.metrics, inputs.params),
         beyond.PLANNERS_SECTION[0]: beyond.planners_items(inputs.planners),

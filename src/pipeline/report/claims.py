@@ -3,6 +3,7 @@ it holds (the simulation sections; the robot section's are in :mod:`pipeline.rep
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Mapping
 from typing import Any
 
@@ -21,6 +22,18 @@ from pipeline.report.tables import (
     fmt_p,
     methods_of,
 )  # fmt: skip
+
+LEARNED_BASELINES = (
+    "DirectReg-S",
+    "DirectReg-M",
+    "DirectReg-L",
+    "DirectReg-A",
+    "DirectReg-AB",
+    "DirectReg-AC",
+    "MFRL-SAC",
+)
+"""The paper's learned baselines (``grind baselines``), where the run has them."""
+DIRECTREG_BY_DATA = ("DirectReg-S", "DirectReg-M", "DirectReg-L")
 
 
 def _verdict(ok: bool | None) -> str:
@@ -79,6 +92,29 @@ def _task_claims(obj: str, m: Metrics) -> list[dict[str, str]]:
                 _paper_order(readout, "Proposed", other, "<"),
                 _pair_text(prop, final.get(other), "<", p=_get(m, other, "p_value_vs_proposed")),
                 _less(prop, final.get(other)),
+            )
+        )
+    for other in LEARNED_BASELINES:
+        if final.get(other) is not None:
+            out.append(
+                _claim(
+                    section,
+                    f"final error: Proposed < {other}",
+                    _paper_order(readout, "Proposed", other, "<"),
+                    _pair_text(prop, final.get(other), "<", p=_get(m, other, "p_value_vs_proposed")),
+                    _less(prop, final.get(other)),
+                )
+            )
+    sized = [k for k in DIRECTREG_BY_DATA if final.get(k) is not None]
+    if len(sized) >= 2:
+        values = [final[k] for k in sized]
+        out.append(
+            _claim(
+                section,
+                "DirectReg improves with data: " + " > ".join(sized),
+                "improves with data, needs more than 910K steps",
+                " > ".join(fmt(v) for v in values),
+                all(_less(b, a) for a, b in itertools.pairwise(values)),
             )
         )
     papers = final.get("Proposed-paper")

@@ -92,6 +92,49 @@ class _Loader:
         self.missing.setdefault(section, []).append(line)
 
 
+BASELINES_PREFIX = "baselines-"
+"""``grind baselines`` writes ``metrics/baselines-<obj>.json`` (and curves, runs, shapes) beside
+the evaluation's; the report reads them as more methods of the object."""
+
+
+def _attach_baselines(
+    ld: _Loader,
+    reports_dir: Path,
+    obj: str,
+    metrics: dict[str, dict[str, Any]],
+    curves: dict[str, pd.DataFrame],
+    runs: dict[str, pd.DataFrame],
+) -> None:
+    """Merge the learned baselines' outputs of ``obj``, where they exist, into its metrics, curves
+    and runs. Their reference line must be the evaluation's (they were measured against it)."""
+    name = f"{BASELINES_PREFIX}{obj}"
+    extra = ld.optional(reports_dir / "metrics" / f"{name}.json", read_metrics, "baselines", "")
+    if extra is None:
+        ld.note(
+            "baselines", f"object {obj}: no learned baselines ({reports_dir}/metrics/{name}.json not found)."
+        )
+        return
+    path = reports_dir / "metrics" / f"{name}.json"
+    if abs(float(extra["reference_line"]) - float(metrics[obj]["reference_line"])) > 1e-9:
+        raise InputError(
+            f"its reference line is not {obj}.json's: re-run `grind baselines --object {obj}`", path
+        )
+    for method, value in extra.items():
+        if isinstance(value, dict):
+            metrics[obj][method] = value
+    extra_curves = ld.optional(reports_dir / "curves" / f"{name}.csv", read_curves, "baselines", "")
+    if extra_curves is not None and obj in curves:
+        base = curves[obj]
+        merged = base.drop(columns=["reference_line"]).merge(
+            extra_curves.drop(columns=["reference_line"]), on="step", how="left"
+        )
+        merged["reference_line"] = base["reference_line"].to_numpy()
+        curves[obj] = merged
+    extra_runs = ld.optional(reports_dir / "runs" / f"{name}.parquet", read_runs, "baselines", "")
+    if extra_runs is not None and obj in runs:
+        runs[obj] = pd.concat([runs[obj], extra_runs], ignore_index=True)
+
+
 def _objects_and_methods(
     params: Path, raw: dict[str, Any]
 ) -> tuple[EvaluateConfig, GeneralizeConfig, MBRLConfig]:
@@ -141,6 +184,9 @@ def load_inputs(
                 if value is not None:
                     store[obj] = value
     for obj in objects:
+        if obj in metrics:
+            _attach_baselines(ld, reports_dir, obj, metrics, curves, runs)
+    for obj in objects:
         if obj not in metrics:
             for section in ("steps-to-reference", "t1"):
                 ld.note(section, f"object {obj}: {reports_dir / 'metrics' / f'{obj}.json'} not found.")
@@ -162,7 +208,10 @@ def load_inputs(
             [*methods[obj], *(k for k, v in metrics.get(obj, {}).items() if isinstance(v, dict))]
         )
         for method in wanted:
-            cloud = ld.optional(reports_dir / "shapes" / obj / f"{method}.ply", read_cloud, "renders", "")
+            path = reports_dir / "shapes" / obj / f"{method}.ply"
+            if not path.is_file():
+                path = reports_dir / "shapes" / f"{BASELINES_PREFIX}{obj}" / f"{method}.ply"
+            cloud = ld.optional(path, read_cloud, "renders", "")
             if cloud is None:
                 absent.append(method)
             else:

@@ -122,6 +122,12 @@ SIM_TASK: dict[str, TaskReadout] = {
             "Proposed": _a(0.97),
             "Geometric": _a(1.2, 1.4),
             "Random": _a(1.2, 1.4),
+            "DirectReg-S": _a(1.2, 1.4),
+            "DirectReg-M": _a(1.2, 1.4),
+        },
+        notes={
+            "DirectReg-L": "between DirectReg-M and Proposed",
+            "MFRL-SAC": "between DirectReg-M and Proposed",
         },
         gt_steps_to_reference=_a(20.0),
     ),

@@ -129,19 +129,23 @@ class CellPlanningConfig:
     """V_geom range of the random planes of initial data (paper, real robot: [0.1, 2.0])."""
     finish_improvement_mm2: float = 0.002
     """A part is finished when no plane lowers its shape error by more than this, mm^2."""
-    stop_cost: str = "constant"
+    stop_cost: str = "survival"
     """``constant``: the paper's cost plus ``stop_penalty`` x P(stop) per step; ``expected``: the
-    simulation's expected-cost form with ``stop_price`` (:mod:`pipeline.stages.cell_cost` says why
-    a cell keeps the constant for now)."""
+    simulation's expected-cost form with ``stop_price``; ``survival``: the expected cost weighed
+    over the horizon by the survival probability (:mod:`pipeline.stages.cell_cost`)."""
     stop_penalty: float = 1000.0
     """``constant``: cost per step per unit of predicted stop probability."""
     stop_price: float = 10.0
-    """``expected``: safety price of one protective stop on a cell, in units of its shape error
-    (mm^2): about half the visible initial error of object A (17.7 mm^2)."""
+    """``expected`` and ``survival``: safety price of one protective stop on a cell, in units of
+    its shape error (mm^2): about half the visible initial error of object A (17.7 mm^2)."""
 
     def validate(self) -> None:
-        if self.stop_cost not in ("constant", "expected"):
-            raise ValueError(f"cell_planning.stop_cost must be constant or expected, got {self.stop_cost!r}")
+        from pipeline.stages.cell_cost import STOP_COSTS
+
+        if self.stop_cost not in STOP_COSTS:
+            raise ValueError(
+                f"cell_planning.stop_cost must be one of {', '.join(STOP_COSTS)}, got {self.stop_cost!r}"
+            )
         check_range("cell_planning.stop_penalty", self.stop_penalty, 0.0)
         check_range("cell_planning.stop_price", self.stop_price, 0.0)
         check_range("cell_planning.alpha", self.alpha, 0.0)
@@ -166,11 +170,13 @@ def cell_planner(
     n_points: int,
     stop_price: float | None = None,
     stop_penalty: float | None = None,
+    stop_cost: str = "expected",
 ) -> tuple[MPC, CellTargets]:
     """The MPC of a cell for an object: the Chamfer against the target as the sensor sees it,
     the over-cut check against the whole prepared target (:mod:`pipeline.perception.state`);
-    ``stop_price``: the cell's safety price of a stop (default ``mpc.stop_price``); ``stop_penalty``:
-    the constant stop term instead (:mod:`pipeline.stages.cell_cost`)."""
+    ``stop_price``: the cell's safety price of a stop (default ``mpc.stop_price``); ``stop_cost``:
+    the form of the stop term (:mod:`pipeline.stages.cell_cost`), ``stop_penalty`` its constant
+    (a given ``stop_penalty`` means ``constant``)."""
     from pipeline.algorithms.next_cut import CellTargets
     from pipeline.geometry import chamfer
     from pipeline.planning.mpc import MPC
@@ -188,12 +194,15 @@ def cell_planner(
     targets = CellTargets(visible, obj.target, float(chamfer(visible_initial, visible)))
     price = mpc_cfg.stop_price if stop_price is None else stop_price
     args = (visible, mpc_cfg.overcut_penalty, mpc_cfg.backend)
-    if stop_penalty is None:
-        evaluator = RolloutEvaluator(*args, stop_price=price, overcut_target=obj.target)
-    else:
-        from pipeline.stages.cell_cost import ConstantStopEvaluator
+    from pipeline.stages.cell_cost import ConstantStopEvaluator, SurvivalStopEvaluator
 
+    evaluator: RolloutEvaluator
+    if stop_penalty is not None:
         evaluator = ConstantStopEvaluator(*args, stop_penalty=stop_penalty, overcut_target=obj.target)
+    elif stop_cost == "survival":
+        evaluator = SurvivalStopEvaluator(*args, stop_price=price, overcut_target=obj.target)
+    else:
+        evaluator = RolloutEvaluator(*args, stop_price=price, overcut_target=obj.target)
     optimizer = make_optimizer_from(mpc_cfg)
     # A cell's session runs its T steps: `grind plan` reports a finished part itself.
     mpc = MPC(
@@ -235,5 +244,5 @@ class CellSetup:
         p = self.planning
         return cell_planner(
             self.meshes, self.obj, self.scanner, self.mpc_cfg, p.alpha, p.beta, self.recording.state_points,
-            p.stop_price, p.stop_penalty if p.stop_cost == "constant" else None,
+            p.stop_price, p.stop_penalty if p.stop_cost == "constant" else None, p.stop_cost,
         )  # fmt: skip
