@@ -51,8 +51,11 @@ mpc:
   n_samples: 1000             # K: candidate sequences per planning step
   horizon: 5                  # H
   overcut_penalty: 1000.0     # cost of a step whose predicted plane cuts the target
-  stop_price: 1.0             # ours: safety price of one protective stop, in shape-error units (mm^2);
-                              # a step costs P(stop) x (shape before + price) + (1 - P) x shape after
+  stop_price: 1.0             # ours: safety price of one protective stop, in shape-error units (mm^2), once per stop
+  stop_cost: survival         # survival (ours): step tau counts with P(no stop before it), a stopped branch holds its
+                              # shape; expected: each step alone, P x (shape before + price) + (1 - P) x shape after
+  execute_first_cut: true     # ours: execute the best sequence from its first plane that cuts (an idle plane changes
+                              # nothing, so the rest is predicted the same); false: its first plane (the paper)
   depth_sampling: fixed       # fixed: z from the object's z range (the paper); surface (ours): a fraction of
                               # the way from the shape's top along the normal down to depth_margin_mm below
                               # the target's top: every plane cuts, none only over-cuts (the method

@@ -190,9 +190,9 @@ def test_overcut_penalty_decides_against_a_better_looking_cut(workpiece, evaluat
 
 
 def test_plan_cost_is_the_documented_sum(workpiece, evaluator):
-    """cost = mean over the horizon of (1 - P) chamfer + P (chamfer before + price) + 1000 overcut
-    + eta variance, for a stub model with a known variance and stop probability P; eta = alpha
-    here (beta = 0)."""
+    """cost = mean over the horizon of S_{tau+1} chamfer + sum_{j<=tau} S_j P_j chamfer_before_j +
+    price S_tau P_tau + 1000 overcut + eta variance (S: the survival probability), for a stub model
+    with a known variance and stop probability P; eta = alpha here (beta = 0)."""
     initial, _ = workpiece
 
     class Stub:
@@ -206,8 +206,13 @@ def test_plan_cost_is_the_documented_sum(workpiece, evaluator):
     p = plan.predicted
     assert plan.eta == 2.0
     before = np.r_[p.start_error, p.chamfer[0, :-1]]
-    shape = (1.0 - p.stop) * p.chamfer + p.stop * (before + evaluator.penalties.stop_price)
-    expected = (shape + 1000.0 * p.overcut + 2.0 * p.variance).mean()
+    stop, price = p.stop[0], evaluator.penalties.stop_price
+    alive = np.r_[1.0, np.cumprod(1.0 - stop)]
+    terms = []
+    for tau in range(len(stop)):  # the sum written out, step by step
+        held = sum(alive[j] * stop[j] * before[j] for j in range(tau + 1))
+        terms.append(alive[tau + 1] * p.chamfer[0, tau] + held + price * alive[tau] * stop[tau])
+    expected = np.mean(np.asarray(terms) + 1000.0 * p.overcut[0] + 2.0 * p.variance[0])
     assert plan.cost == pytest.approx(float(expected), rel=1e-12)
     contact = p.features[..., 0] > 0
     np.testing.assert_allclose(p.deviation[contact], 0.3)
@@ -543,7 +548,7 @@ def test_survival_cost_by_hand_and_the_step_level_form_at_one_step():
     """Two steps, P = 0.5 then 0.2, shape 10 -> 6 -> 3, price 1: S = 1, 0.5, 0.4. After step 1:
     0.5 x 6 + 0.5 x 10 = 8, plus 0.5 x 1; after step 2: 0.4 x 3 + 0.5 x 10 + 0.1 x 6 = 6.8, plus
     0.1 x 1. Mean (8.5 + 6.9) / 2 = 7.7. With one step it is the step-level expected form."""
-    from pipeline.stages.cell_cost import survival_costs
+    from pipeline.planning.rollout import survival_costs
 
     chamfer = np.array([[6.0, 3.0]])
     stop = np.array([[0.5, 0.2]])
@@ -559,8 +564,7 @@ def test_survival_cost_prices_a_likely_stop_by_the_steps_it_makes_unreachable():
     """A first plane that stops 90 % of the time, with a large gain promised after it, against a
     safe sequence of smaller gains: the step-level form ranks the risky one first (its later steps
     assume the cut went through), the survival form the safe one."""
-    from pipeline.planning.rollout import Penalties, assemble, empty_outcomes
-    from pipeline.stages.cell_cost import survival_costs
+    from pipeline.planning.rollout import Penalties, assemble, empty_outcomes, survival_costs
 
     out = empty_outcomes(2, 3)
     out.chamfer[:] = [[9.0, 1.0, 0.5], [8.0, 6.0, 4.0]]  # risky, safe
@@ -568,27 +572,71 @@ def test_survival_cost_prices_a_likely_stop_by_the_steps_it_makes_unreachable():
     for name in ("variance", "deviation", "features", "overcut"):
         getattr(out, name)[:] = 0
     out.commanded_z[:] = 0.0
-    step_level = assemble(out, 10.0, 0.0, Penalties(1000.0, 1.0)).costs
+    step_level = assemble(out, 10.0, 0.0, Penalties(1000.0, 1.0, "expected")).costs
+    np.testing.assert_allclose(
+        assemble(out, 10.0, 0.0, Penalties(1000.0, 1.0)).costs,
+        survival_costs(out.chamfer, out.stop, 10.0, 1.0, np.zeros((2, 3))),
+    )  # the default form
     survival = survival_costs(out.chamfer, out.stop, 10.0, 1.0, np.zeros((2, 3)))
     assert step_level[0] < step_level[1]
     assert survival[1] < survival[0]
 
 
-def test_a_cells_survival_stop_term_matches_survival_costs_on_rollouts(workpiece):
-    """SurvivalStopEvaluator (`stop_cost: survival`): the rollout's outcomes scored by
-    survival_costs; with the stop term off, the paper's cost."""
-    from pipeline.stages.cell_cost import SurvivalStopEvaluator, survival_costs
+def test_survival_stop_cost_of_a_rollout_is_survival_costs_of_its_outcomes(workpiece):
+    """RolloutEvaluator's default stop cost: the paper's outcomes scored by survival_costs (the
+    over-cut penalty added per step); stop_cost="expected" the step-level form; off, the paper's."""
+    from pipeline.planning.rollout import survival_costs
 
     initial, target = workpiece
     z = np.linspace(14.5, 20.0, 12)
     planes = np.c_[np.zeros((len(z), 2)), z][:, None, :].repeat(2, axis=1)
     dev = GeometricWithTrueStop()
-    ev = SurvivalStopEvaluator(target, backend="fast", stop_price=3.0)
     paper = RolloutEvaluator(target, backend="fast").evaluate(initial, planes, dev, 0.0, stops=False)
-    got = ev.evaluate(initial, planes, dev, 0.0)
+    got = RolloutEvaluator(target, backend="fast", stop_price=3.0).evaluate(initial, planes, dev, 0.0)
     extra = 1000.0 * paper.overcut
-    np.testing.assert_allclose(
-        got.costs, survival_costs(paper.chamfer, paper.stop, paper.start_error, 3.0, extra)
-    )
-    assert (paper.stop > 0).any()
-    np.testing.assert_allclose(ev.evaluate(initial, planes, dev, 0.0, stops=False).costs, paper.costs)
+    want = survival_costs(paper.chamfer, paper.stop, paper.start_error, 3.0, extra)
+    np.testing.assert_allclose(got.costs, want)
+    assert (paper.stop[:, 0] > 0).any()
+    step = RolloutEvaluator(target, backend="fast", stop_price=3.0, stop_cost="expected")
+    p = paper.stop
+    before = np.c_[np.full(len(z), paper.start_error), paper.chamfer[:, :-1]]
+    level = ((1 - p) * paper.chamfer + p * (before + 3.0) + extra).mean(axis=1)
+    np.testing.assert_allclose(step.evaluate(initial, planes, dev, 0.0).costs, level)
+    with pytest.raises(ValueError, match="stop_cost"):
+        RolloutEvaluator(target, stop_cost="constant")
+
+
+class _Fixed:
+    """An optimizer that always answers the same sequence (and evaluates it once)."""
+
+    def __init__(self, sequence: np.ndarray) -> None:
+        self.sequence = np.asarray(sequence, dtype=np.float64)
+
+    def optimize(self, cost_fn, lower, upper, horizon, rng):
+        from pipeline.planning.optimizers import OptimizerResult
+
+        cost = float(cost_fn(self.sequence[None])[0])
+        return OptimizerResult(self.sequence, cost, 1, 0)
+
+
+@pytest.mark.parametrize("first_cut", [True, False], ids=["first-cut", "paper"])
+def test_a_sequence_opening_with_idle_planes_is_executed_from_its_first_cut(workpiece, evaluator, first_cut):
+    """Over the 20 mm box, planes at z = 25 and 22 touch nothing, z = 19 cuts 1 mm. With
+    first_cut the plan commands z = 19 now, and its prediction is the shifted sequence's rollout
+    (19 first, the idle planes after); without, it commands z = 25, as the paper does."""
+    initial, _ = workpiece
+    seq = np.array([[0.0, 0.0, 25.0], [0.0, 0.0, 22.0], [0.0, 0.0, 19.0], [0.0, 0.0, 18.5], [0.0, 0.0, 18.0]])
+    mpc = MPC(evaluator, _Fixed(seq), LOWER, UPPER, len(seq), 0.0, 0.0, 1.0, first_cut=first_cut)
+    plan = mpc.plan(initial, ZeroDeviation(), np.random.default_rng(0))
+    if first_cut:
+        assert plan.action.tolist() == [0.0, 0.0, 19.0]
+        assert plan.sequence[:, 2].tolist() == [19.0, 18.5, 18.0, 25.0, 22.0]
+        assert plan.predicted.features[0, 0, 0] > 0.0
+        alone = evaluator.evaluate(initial, plan.sequence[None], ZeroDeviation(), 0.0)
+        np.testing.assert_allclose(plan.predicted.chamfer, alone.chamfer)
+        # the cut's predicted outcome is the original sequence's third step's
+        original = evaluator.evaluate(initial, seq[None], ZeroDeviation(), 0.0)
+        assert plan.predicted.chamfer[0, 0] == pytest.approx(original.chamfer[0, 2])
+    else:
+        assert plan.action.tolist() == [0.0, 0.0, 25.0]
+        assert plan.predicted.features[0, 0, 0] == 0.0

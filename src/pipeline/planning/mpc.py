@@ -10,8 +10,12 @@ Past the paper, all optional: candidates may be drawn as depths below the shape'
 (``depth_sampling="surface"``, every plane touches material), protective stops priced by
 their expected cost (``price_stops``), and a part called finished when no evaluated candidate
 is predicted to lower the shape error by more than ``finish_improvement``: nothing is cut then.
-The planner keeps no state between calls; an optimizer that does (iCEM's kept elites) is reset
-by :meth:`MPC.reset` at the start of an episode.
+With ``first_cut``, a best sequence that opens with planes touching nothing is executed from its
+first plane that cuts: a plane that removes nothing leaves the state as it was, so the rest of
+the sequence is predicted the same whether the idle planes are spent or not, and spending them
+wastes steps (random shooting under fixed sampling chose such sequences in 20 % of the first 10
+steps on objects B and C). The planner keeps no state between calls; an optimizer that does
+(iCEM's kept elites) is reset by :meth:`MPC.reset` at the start of an episode.
 """
 
 from __future__ import annotations
@@ -93,6 +97,8 @@ class MPC:
         ``depth_margin`` mm below the target's (:mod:`pipeline.planning.rollout`)
     price_stops : price protective stops by their expected cost (False: the paper's cost)
     finish_improvement : mm^2, or None never to call a part finished (the paper)
+    first_cut : execute the best sequence from its first plane that cuts (False: its first plane,
+        the paper)
     """
 
     def __init__(
@@ -110,6 +116,7 @@ class MPC:
         depth_margin: float = 3.0,
         price_stops: bool = True,
         finish_improvement: float | None = None,
+        first_cut: bool = False,
     ) -> None:
         if reference_error <= 0.0:
             raise ValueError(f"reference_error must be positive, got {reference_error}")
@@ -129,6 +136,7 @@ class MPC:
         self.depth_margin = float(depth_margin)
         self.price_stops = bool(price_stops)
         self.finish_improvement = finish_improvement
+        self.first_cut = bool(first_cut)
 
     @property
     def bounds(self) -> tuple[FloatArray, FloatArray]:
@@ -170,18 +178,21 @@ class MPC:
 
         lower, upper = self.bounds
         result = self.optimizer.optimize(cost_fn, lower, upper, self.horizon, rng)
-        predicted = self.rollout(state, result.sequence[None], deviation, eta)
-        action = result.sequence[0].copy()
-        action[2] = predicted.commanded_z[0, 0]
+        sequence = result.sequence
+        predicted = self.rollout(state, sequence[None], deviation, eta)
         improvement = error - tally.lowest
         # Finished (or holding): nothing is predicted to lower the error by more than the threshold,
         # or no plan's expected cost beats leaving the part as it is (whose cost is the error).
         finished = self.finish_improvement is not None and (
             improvement <= self.finish_improvement or result.cost >= error - self.finish_improvement
         )
+        if self.first_cut and not finished:
+            sequence, predicted = self._from_first_cut(state, sequence, predicted, deviation, eta)
+        action = sequence[0].copy()
+        action[2] = predicted.commanded_z[0, 0]
         return Plan(
             action=action,
-            sequence=result.sequence,
+            sequence=sequence,
             cost=result.cost,
             eta=eta,
             n_invalid=result.n_invalid,
@@ -191,3 +202,16 @@ class MPC:
             best_improvement=float(improvement),
             finished=bool(finished),
         )
+
+    def _from_first_cut(
+        self, state: Cloud, sequence: FloatArray, predicted: Rollout, deviation: DeviationModel, eta: float
+    ) -> tuple[FloatArray, Rollout]:
+        """The sequence from its first plane that removes material (the idle planes before it moved
+        to its end) and that sequence's rollout; the sequence as it was when its first plane cuts
+        or none does."""
+        cuts = np.nonzero(predicted.features[0, :, 0] > 0.0)[0]
+        if not len(cuts) or cuts[0] == 0:
+            return sequence, predicted
+        tau = int(cuts[0])
+        shifted = np.concatenate([sequence[tau:], sequence[:tau]])
+        return shifted, self.rollout(state, shifted[None], deviation, eta)

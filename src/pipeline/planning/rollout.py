@@ -3,18 +3,9 @@
 For K candidate sequences of H planes from the current state ``s_t``, step ``tau`` computes
 the removal features of the commanded plane on the predicted cloud, asks the deviation model
 for ``dz``, its variance and its stop probability ``P``, cuts the plane actually predicted
-(``z + dz``) and scores the result. The paper's cost (``stops=False``):
-
-``C = mean_tau [ d_CD(s_hat_tau, target) + penalty * overcut_tau + eta * var_tau ]``
-
-and ours (``stops=True``) prices a protective stop by what it costs: a stopped step leaves the
-shape almost as it was, so a step's shape term is its expectation
-
-``(1 - P) d_CD(s_hat_tau, target) + P (d_CD(s_hat_{tau-1}, target) + stop_price)``
-
-with ``stop_price`` the safety price of one stop in units of the shape error. The rollout then
-goes on from the cut (the likelier branch while ``P < 1/2``, which a planner that pays for stops
-keeps to). ``overcut_tau`` says the predicted plane has a target point on its removed side. A
+(``z + dz``) and scores the result with the cost of :mod:`pipeline.planning.cost` (the
+paper's, or ours with protective stops priced by their expected cost). The rollout goes on from
+the cut. ``overcut_tau`` says the predicted plane has a target point on its removed side. A
 plane that removes nothing touches nothing: its deviation, variance and stop probability are 0.
 
 A candidate's third component is z, the plane's offset (``surface=False``, the paper), or
@@ -35,7 +26,7 @@ when present, else fast.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 import torch
@@ -44,7 +35,21 @@ from scipy.spatial import cKDTree
 from pipeline.geometry import kernels
 from pipeline.geometry.planes import plane_frames
 from pipeline.models.deviation import DeviationModel, predict_deviation
+from pipeline.planning.cost import (
+    STOP_COSTS,
+    Penalties,
+    Rollout,
+    StepOutcomes,
+    assemble,
+    empty_outcomes,
+    survival_costs,
+)
 from pipeline.types import ActionSequences, Cloud, FloatArray
+
+__all__ = [
+    "STOP_COSTS", "Penalties", "Rollout", "RolloutEvaluator", "StepOutcomes", "assemble", "empty_outcomes",
+    "support", "survival_costs",
+]  # fmt: skip
 
 GRID_CELL_FACTOR = 4.0
 """Ring-search grid cell edge as a multiple of the target's median point spacing: about two
@@ -85,89 +90,11 @@ BLOCK_CELL_FACTOR = 6.0
 they lie below it, in median spacings."""
 
 
-@dataclass(frozen=True)
-class Rollout:
-    """Everything a rollout predicted, per candidate ``k`` and horizon step ``tau``."""
-
-    costs: FloatArray
-    """``(K,)`` MPC cost of each sequence (NaN kept as NaN; the optimizer ranks it last)."""
-    chamfer: FloatArray
-    """``(K, H)`` predicted shape error after each step, mm^2."""
-    overcut: FloatArray
-    """``(K, H)`` bool: the predicted plane over-cuts."""
-    variance: FloatArray
-    """``(K, H)`` predictive variance of the deviation, mm^2."""
-    deviation: FloatArray
-    """``(K, H)`` predicted deviation ``dz``, mm."""
-    features: FloatArray
-    """``(K, H, 4)`` removal features of the commanded planes."""
-    stop: FloatArray
-    """``(K, H)`` predicted probability of a protective stop."""
-    commanded_z: FloatArray
-    """``(K, H)`` offset z of every commanded plane (resolved from the depth with ``surface``)."""
-    start_error: float
-    """``d_CD(s_t, target)`` of the state rolled out from."""
-
-
 def _check_sequences(sequences: ActionSequences) -> FloatArray:
     seq = np.asarray(sequences, dtype=np.float64)
     if seq.ndim != 3 or seq.shape[2] != 3:
         raise ValueError(f"action sequences must be (K, H, 3), got {seq.shape}")
     return seq
-
-
-@dataclass(frozen=True)
-class Penalties:
-    """The constraint terms of the cost."""
-
-    overcut: float = 1000.0
-    """Cost of a step whose predicted plane cuts the target (paper: 1000)."""
-    stop_price: float = 1.0
-    """Safety price of one protective stop beyond the step it wastes, mm^2 (ours)."""
-
-
-@dataclass(frozen=True)
-class StepOutcomes:
-    """What K candidates' H steps predicted, each ``(K, H)`` but ``features`` ``(K, H, 4)``."""
-
-    chamfer: FloatArray
-    overcut: FloatArray
-    variance: FloatArray
-    deviation: FloatArray
-    features: FloatArray
-    stop: FloatArray
-    commanded_z: FloatArray
-
-
-def empty_outcomes(k_count: int, horizon: int) -> StepOutcomes:
-    """Unfilled outcome arrays for K candidates of H steps."""
-    kh = (k_count, horizon)
-    return StepOutcomes(
-        chamfer=np.empty(kh), overcut=np.empty(kh), variance=np.empty(kh), deviation=np.empty(kh),
-        features=np.empty((*kh, 4)), stop=np.empty(kh), commanded_z=np.empty(kh),
-    )  # fmt: skip
-
-
-def assemble(
-    out: StepOutcomes, start_error: float, eta: float, penalties: Penalties, stops: bool = True
-) -> Rollout:
-    """Score the outcomes: the paper's cost, or with ``stops`` the expected cost of each step."""
-    shape = out.chamfer
-    if stops:
-        before = np.concatenate([np.full((shape.shape[0], 1), start_error), shape[:, :-1]], axis=1)
-        p = np.clip(out.stop, 0.0, 1.0)
-        shape = (1.0 - p) * shape + p * (before + penalties.stop_price)
-    costs = (shape + penalties.overcut * out.overcut + eta * out.variance).mean(axis=1)
-    # A NaN deviation makes the plane n.p = z + NaN, which the geometry reads as "cuts
-    # nothing": a finite, harmless-looking cost. The sequence is broken, so its cost is NaN
-    # (the optimizers rank NaN last and count it).
-    finite = np.isfinite(out.deviation) & np.isfinite(out.variance) & np.isfinite(out.stop)
-    broken = ~(finite & np.isfinite(out.commanded_z)).all(axis=1)
-    costs = np.where(broken, np.nan, costs)
-    return Rollout(
-        costs, out.chamfer, out.overcut.astype(bool), out.variance, out.deviation, out.features,
-        out.stop, out.commanded_z, float(start_error),
-    )  # fmt: skip
 
 
 def support(normals: FloatArray, points: Cloud) -> FloatArray:
@@ -227,6 +154,8 @@ class RolloutEvaluator:
     device : torch device for the torch backend (default: CUDA when available, else CPU).
     stop_price : float
         Safety price of one protective stop, mm^2 (see the module docstring).
+    stop_cost : {"survival", "expected"}
+        How the expected stop cost weighs the horizon (:func:`assemble`).
     overcut_target : (Do, 3) float, optional
         The cloud the over-cut check uses when it differs from the Chamfer's target: on a real
         cell the Chamfer compares what the sensor sees (:mod:`pipeline.perception.state`)
@@ -242,11 +171,14 @@ class RolloutEvaluator:
         device: str | None = None,
         stop_price: float = 1.0,
         overcut_target: Cloud | None = None,
+        stop_cost: str = "survival",
     ) -> None:
         if backend not in ("auto", "fast", "torch"):
             raise ValueError(f"backend must be auto, fast or torch, got {backend!r}")
+        if stop_cost not in STOP_COSTS:
+            raise ValueError(f"stop_cost must be expected or survival, got {stop_cost!r}")
         self.target = np.ascontiguousarray(target, dtype=np.float64)
-        self.penalties = Penalties(float(overcut_penalty), float(stop_price))
+        self.penalties = Penalties(float(overcut_penalty), float(stop_price), stop_cost)
         self.overcut_target = None if overcut_target is None else _hull_vertices(overcut_target)
         self.target_hull = _hull_vertices(self.target)
         cuda = torch.cuda.is_available()

@@ -194,15 +194,13 @@ def cell_planner(
     targets = CellTargets(visible, obj.target, float(chamfer(visible_initial, visible)))
     price = mpc_cfg.stop_price if stop_price is None else stop_price
     args = (visible, mpc_cfg.overcut_penalty, mpc_cfg.backend)
-    from pipeline.stages.cell_cost import ConstantStopEvaluator, SurvivalStopEvaluator
+    from pipeline.stages.cell_cost import ConstantStopEvaluator
 
     evaluator: RolloutEvaluator
     if stop_penalty is not None:
         evaluator = ConstantStopEvaluator(*args, stop_penalty=stop_penalty, overcut_target=obj.target)
-    elif stop_cost == "survival":
-        evaluator = SurvivalStopEvaluator(*args, stop_price=price, overcut_target=obj.target)
     else:
-        evaluator = RolloutEvaluator(*args, stop_price=price, overcut_target=obj.target)
+        evaluator = RolloutEvaluator(*args, stop_price=price, overcut_target=obj.target, stop_cost=stop_cost)
     optimizer = make_optimizer_from(mpc_cfg)
     # A cell's session runs its T steps: `grind plan` reports a finished part itself.
     mpc = MPC(

@@ -42,8 +42,15 @@ class MPCConfig:
     overcut_penalty: float = 1000.0
     """Cost of a step whose predicted plane cuts the target."""
     stop_price: float = 1.0
-    """Safety price of one protective stop, in units of the shape error (mm^2; ours). A rollout
-    step costs ``P(stop)`` x (the stopped outcome's shape error + this) + ``(1 - P)`` x the cut's."""
+    """Safety price of one protective stop, in units of the shape error (mm^2; ours), paid once
+    per expected stop (:mod:`pipeline.planning.cost`)."""
+    stop_cost: str = "survival"
+    """How the expected stop cost weighs the horizon: ``survival`` (a step counts with the
+    probability that no stop came before it, a stopped branch holds its shape) or ``expected``
+    (each step priced alone, the later steps assuming the cut went through)."""
+    execute_first_cut: bool = True
+    """Execute the best sequence from its first plane that removes material (ours; the paper
+    executes its first plane, which may touch nothing)."""
     depth_sampling: str = "fixed"
     """``fixed``: a candidate's third component is z, drawn from the object's z range (the
     paper); ``surface`` (ours): a fraction of the way from the current or predicted shape's
@@ -92,6 +99,8 @@ class MPCConfig:
         check_range("mpc.horizon", self.horizon, 1, 100)
         check_range("mpc.overcut_penalty", self.overcut_penalty, 0.0)
         check_range("mpc.stop_price", self.stop_price, 0.0)
+        if self.stop_cost not in ("expected", "survival"):
+            raise ValueError(f"mpc.stop_cost must be expected or survival, got {self.stop_cost!r}")
         if self.depth_sampling not in ("fixed", "surface"):
             raise ValueError(f"mpc.depth_sampling must be fixed or surface, got {self.depth_sampling!r}")
         check_range("mpc.depth_margin_mm", self.depth_margin_mm, 0.0, 100.0)
@@ -187,23 +196,31 @@ def make_evaluator(cfg: MPCConfig, obj: PreparedObject) -> RolloutEvaluator:
     """The cost of the MPC for an object's target."""
     from pipeline.planning.rollout import RolloutEvaluator
 
-    return RolloutEvaluator(obj.target, cfg.overcut_penalty, cfg.backend, stop_price=cfg.stop_price)
+    return RolloutEvaluator(
+        obj.target, cfg.overcut_penalty, cfg.backend, stop_price=cfg.stop_price, stop_cost=cfg.stop_cost
+    )
 
 
 def planner_options(
     cfg: MPCConfig, paper: bool = False, finish: bool = True, sampling: str | None = None
 ) -> dict[str, Any]:
     """The MPC's keyword options from the ``mpc`` section; ``paper``: the paper's planner and
-    cost exactly (z from the fixed range, no stop term, never finished), whatever the section
-    says; ``finish=False``: never call a part finished (a cell's session runs its T steps);
-    ``sampling``: this depth sampling instead of the section's."""
+    cost exactly (z from the fixed range, no stop term, never finished, the first plane
+    executed), whatever the section says; ``finish=False``: never call a part finished (a cell's
+    session runs its T steps); ``sampling``: this depth sampling instead of the section's."""
     if paper:
-        return {"depth_sampling": "fixed", "price_stops": False, "finish_improvement": None}
+        return {
+            "depth_sampling": "fixed",
+            "price_stops": False,
+            "finish_improvement": None,
+            "first_cut": False,
+        }
     return {
         "depth_sampling": sampling or cfg.depth_sampling,
         "depth_margin": cfg.depth_margin_mm,
         "price_stops": True,
         "finish_improvement": cfg.finish_improvement_mm2 if finish else None,
+        "first_cut": cfg.execute_first_cut,
     }
 
 
