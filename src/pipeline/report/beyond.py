@@ -108,8 +108,10 @@ def paper_method_items(
         TextItem(
             "Proposed-paper is the paper's method exactly: the same CSDMs as Proposed, the paper's "
             "planner (random shooting, z drawn from the fixed range) and cost (no protective-stop term, "
-            "never finished). Proposed adds ours: stops priced by their expected cost (mpc.stop_price) and "
-            "finished parts; Proposed-surface also draws its planes' depths below the surface. The "
+            "never finished, its first plane executed). Proposed adds ours: stops priced by their expected "
+            "cost over the horizon (mpc.stop_cost, mpc.stop_price), finished parts, and its best sequence "
+            "executed from its first plane that cuts; Proposed-surface also draws its planes' depths below "
+            "the surface. The "
             "difference between Proposed and Proposed-paper is what our additions to the planner buy; "
             "between Proposed-paper and Geometric, what learning the deviation buys."
         )
@@ -130,7 +132,9 @@ def idle_items(metrics: Mapping[str, Mapping[str, Any]], params: Mapping[str, An
             "by more than mpc.finish_improvement_mm2 = "
             f"{mpc.get('finish_improvement_mm2', '?')} mm², or no plan's expected cost beats leaving the "
             "part as it is, so nothing is cut (not counted as idle). Idle candidates: the share of the "
-            "planner's candidates whose first plane touches nothing. Depth sampling of this run: "
+            "planner's candidates whose first plane touches nothing. With mpc.execute_first_cut = "
+            f"{mpc.get('execute_first_cut', False)}, a best sequence that opens with idle planes is "
+            "executed from its first plane that cuts. Depth sampling of this run: "
             f"{mpc.get('depth_sampling', 'fixed')} (Proposed-surface always samples below the surface, "
             "Proposed-paper z from the fixed range)."
         )

@@ -300,11 +300,22 @@ def _summary(inputs: ReportInputs, comparison: pd.DataFrame) -> list[Item]:
     ]
     mpc = inputs.params.get("mpc") or {}
     if "stop_price" in mpc:
+        sampling = mpc.get("depth_sampling", "fixed")
+        weighing = {
+            "survival": "over the horizon, each step weighed by the chance that no stop came before it",
+            "expected": "step by step",
+        }.get(str(mpc.get("stop_cost", "expected")), "step by step")
+        first = (
+            "; a best sequence is executed from its first plane that cuts"
+            if mpc.get("execute_first_cut")
+            else ""
+        )
         lines.append(
-            "Past the paper, Proposed plans with our additions: depths sampled below the current surface "
-            f"(mpc.depth_sampling = {mpc.get('depth_sampling', 'fixed')}), protective stops priced by "
-            f"their expected cost with a safety price of {float(mpc['stop_price']):g} mm² per stop "
-            "(the stop probability is learned beside the CSDM from the same data), and finished parts. "
+            "Past the paper, Proposed plans with our additions: protective stops priced by their expected "
+            f"cost {weighing}, with a safety price of {float(mpc['stop_price']):g} mm² per stop (the stop "
+            f"probability is learned beside the CSDM from the same data){first}; finished parts; depths "
+            + ("sampled below the current surface" if sampling == "surface" else "from the fixed z range")
+            + f" (mpc.depth_sampling = {sampling}; Proposed-surface samples below the surface). "
             "Proposed-paper runs the same CSDMs with the paper's planner and cost exactly."
         )
     if failed:
