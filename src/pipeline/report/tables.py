@@ -1,194 +1,83 @@
-"""The report's tables: pure functions from loaded metrics to pandas DataFrames of text.
+"""The report's result tables: pure functions from loaded metrics to pandas DataFrames of text.
 
-Every table holds formatted strings (``1.234 ± 0.056 [1.19, 1.28]``: mean ± std [95 % bootstrap
-interval of the mean], ``0.012 *``, ``—`` for a missing value), so the HTML and the Markdown show
-the same thing; a metrics file written before the intervals shows its means without them.
-:func:`paper_comparison` states, for each ordering the paper reports, whether it holds in our
-run, our numbers beside the paper's. :func:`to_html` and :func:`to_markdown` turn any of them into markup.
+Every table holds formatted strings (:mod:`pipeline.report.cells`), so the HTML and the Markdown
+show the same thing; a metrics file written before the intervals shows its means without them.
+The generic tables and the markup (:func:`to_html`, :func:`to_markdown`) are in
+:mod:`pipeline.report.markup`; both stay importable from here.
 """
 
 from __future__ import annotations
 
-import html
-import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from typing import Any
 
 import pandas as pd
 
 from pipeline.constants import OVERCUT_TOLERANCE_MM
 from pipeline.report import paper
-from pipeline.report.figures import order_methods
-
-HOLDS = "holds"
-FAILS = "does not hold"
-UNKNOWN = "not evaluable"
-DASH = "—"
-SIGNIFICANCE = 0.05
-"""Paired t-tests are starred below this p-value, as the paper's tables are."""
-
-STEPS_T_LABEL = "paired t (paper)"
-"""Column of the paper's paired t-test on the steps to the reference line (T + 1 taken as observed)."""
-STEPS_WILCOXON_LABEL = "Wilcoxon, censored at T+1"
-"""Column of the censoring-aware test of the steps (``p_value_steps_wilcoxon_vs_proposed``)."""
-REACHED_LABEL = "runs reaching it"
-"""Column of how many runs reached the reference line, ``k / n``."""
-DEFAULT_PAIRING = (
-    "paired by run: run r of every method meets the same simulator-noise seed and starts from the "
-    "same initial shape; the methods' models (and so their plans) differ, so a pair shares its "
-    "noise, not its cuts"
+from pipeline.report.cells import (
+    DASH,
+    DEFAULT_PAIRING,
+    FAILS,
+    HOLDS,
+    REACHED_LABEL,
+    SIGNIFICANCE,
+    STEPS_T_LABEL,
+    STEPS_WILCOXON_LABEL,
+    UNKNOWN,
+    Metrics,
+    _and,
+    _ci_of,
+    _get,
+    _interval,
+    _num,
+    _percent_cell,
+    fmt,
+    fmt_ci,
+    fmt_ci_suffix,
+    fmt_p,
+    fmt_pm,
+    mean_cell,
+    methods_of,
+    pairing_note,
+    runs_caption,
 )
-"""What "paired" means, for a metrics file written before it recorded ``pairing``."""
+from pipeline.report.figures import order_methods
+from pipeline.report.markup import key_value_table, settings_table, timings_table, to_html, to_markdown
 
-Metrics = Mapping[str, Any]
-"""One ``reports/metrics/<obj>.json``: method name -> dict of numbers, plus ``reference_line``."""
-
-
-# --- formatting -----------------------------------------------------------------------------
-
-
-def _num(x: Any) -> float | None:
-    if x is None or isinstance(x, bool):
-        return None
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        return None
-    return v if math.isfinite(v) else None
-
-
-def fmt(x: Any, digits: int = 3) -> str:
-    """A number with ``digits`` significant digits; ``—`` when missing or not finite."""
-    v = _num(x)
-    if v is None:
-        return DASH
-    return f"{v:.{digits}g}" if abs(v) < 10**digits else f"{v:.0f}"
-
-
-def fmt_pm(mean: Any, std: Any, digits: int = 3) -> str:
-    """``mean ± std`` (``mean`` alone without a std; ``—`` without a mean)."""
-    if _num(mean) is None:
-        return DASH
-    return fmt(mean, digits) if _num(std) is None else f"{fmt(mean, digits)} ± {fmt(std, 2)}"
-
-
-def _interval(ci: Any) -> tuple[float, float] | None:
-    """``(lo, hi)`` of a ``[lo, hi]`` metrics value; None when it is missing or not two numbers."""
-    if not isinstance(ci, (list, tuple)) or len(ci) != 2:
-        return None
-    lo, hi = _num(ci[0]), _num(ci[1])
-    return None if lo is None or hi is None else (lo, hi)
-
-
-def fmt_ci(mean: Any, std: Any, ci: Any, digits: int = 3) -> str:
-    """``mean ± std [lo, hi]``: :func:`fmt_pm` and the 95 % interval ``ci`` (``[lo, hi]``) after it;
-    without an interval (older metrics, under 2 runs) :func:`fmt_pm` alone."""
-    return fmt_ci_suffix(fmt_pm(mean, std, digits), ci, digits)
-
-
-def fmt_ci_suffix(text: str, ci: Any, digits: int = 3) -> str:
-    """``text [lo, hi]``: a formatted mean with the interval ``ci`` after it (``text`` alone
-    without an interval, or when ``text`` is ``—``)."""
-    bounds = _interval(ci)
-    if text == DASH or bounds is None:
-        return text
-    return f"{text} [{fmt(bounds[0], digits)}, {fmt(bounds[1], digits)}]"
-
-
-def fmt_p(p: Any) -> str:
-    """A p-value, starred below :data:`SIGNIFICANCE`; ``—`` when there is none."""
-    v = _num(p)
-    if v is None:
-        return DASH
-    text = f"{v:.2g}" if v >= 1e-4 else f"{v:.1e}"
-    return f"{text} *" if v < SIGNIFICANCE else text
-
-
-def methods_of(metrics: Metrics) -> list[str]:
-    """The method names of one metrics file, in the report's order."""
-    return order_methods(k for k, v in metrics.items() if isinstance(v, dict))
-
-
-def _get(metrics: Metrics, method: str, key: str) -> float | None:
-    entry = metrics.get(method)
-    return _num(entry.get(key)) if isinstance(entry, dict) else None
-
-
-def _ci_of(metrics: Metrics, method: str, key: str) -> tuple[float, float] | None:
-    """The interval of a mean's key (``final_shape_error_mean`` -> ``final_shape_error_ci95``)."""
-    entry = metrics.get(method)
-    if not isinstance(entry, dict):
-        return None
-    return _interval(entry.get(f"{key.removesuffix('_mean')}_ci95"))
-
-
-def mean_cell(metrics: Metrics, method: str, key: str, digits: int = 3) -> str:
-    """A method's mean of ``key`` (``<x>_mean``) as ``mean ± std [lo, hi]``, from ``<x>_std`` and
-    ``<x>_ci95`` where the metrics have them."""
-    std_key = f"{key.removesuffix('_mean')}_std"
-    return fmt_ci(
-        _get(metrics, method, key), _get(metrics, method, std_key), _ci_of(metrics, method, key), digits
-    )
-
-
-def _percent_cell(metrics: Metrics, method: str, key: str) -> str:
-    """A share (0..1) and its interval in per cent: ``12.5 [8.3, 17]``."""
-    value, ci = _get(metrics, method, key), _ci_of(metrics, method, key)
-    scaled = None if ci is None else (100.0 * ci[0], 100.0 * ci[1])
-    return fmt_ci(None if value is None else 100.0 * value, None, scaled)
-
-
-def runs_caption(metrics: Mapping[str, Metrics]) -> str:
-    """How many runs per method each object's numbers rest on, for a caption: ``Runs per method: 6
-    on A, B and C`` (``30 on A; 6 on B and C``; per method where an object's methods differ)."""
-    groups: dict[str, list[str]] = {}
-    for obj, m in metrics.items():
-        counts = {meth: _get(m, meth, "runs") for meth in methods_of(m)}
-        known = {k: v for k, v in counts.items() if v is not None}
-        if not known:
-            continue
-        values = set(known.values())
-        text = (
-            fmt(values.pop())
-            if len(values) == 1
-            else ", ".join(f"{meth} {fmt(v)}" for meth, v in known.items())
-        )
-        groups.setdefault(text, []).append(str(obj))
-    if not groups:
-        return "Runs per method: not recorded."
-    parts = [f"{text} on {_and(objs)}" for text, objs in groups.items()]
-    return "Runs per method: " + "; ".join(parts) + "."
-
-
-def _and(items: Sequence[str]) -> str:
-    return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
-
-
-def pairing_note(metrics: Mapping[str, Metrics]) -> str:
-    """What the tables' paired tests pair and how the steps and intervals are computed, from the
-    metrics (object -> metrics file); older files without ``pairing`` get :data:`DEFAULT_PAIRING`."""
-    pairing = next(
-        (str(m["pairing"]) for m in metrics.values() if isinstance(m.get("pairing"), str)), DEFAULT_PAIRING
-    )
-    resamples = next(
-        (_num(m.get("ci_resamples")) for m in metrics.values() if _num(m.get("ci_resamples")) is not None),
-        None,
-    )
-    seed = next(
-        (_num(m.get("ci_seed")) for m in metrics.values() if _num(m.get("ci_seed")) is not None), None
-    )
-    how = "" if resamples is None else f", {resamples:.0f} resamples"
-    how += "" if seed is None else f", seed {seed:.0f}"
-    return (
-        f"Paired tests compare each method with Proposed, {pairing}. Steps to the reference line are "
-        "censored: a run that never reaches the line within T steps counts as T + 1. The column "
-        f"'{STEPS_T_LABEL}' is the paper's paired t-test on those numbers, T + 1 taken as observed; "
-        f"'{STEPS_WILCOXON_LABEL}' is a Wilcoxon signed-rank test of the same pairs, valid on the "
-        "censored values because T + 1 exceeds every observed number of steps (two censored runs tie, "
-        "zero differences split their ranks between the signs); "
-        f"'{REACHED_LABEL}' counts the runs that reached the line. Brackets hold the 95 % "
-        f"percentile-bootstrap interval of the mean over the runs{how}. {runs_caption(metrics)}"
-    )
+__all__ = [
+    "DASH",
+    "DEFAULT_PAIRING",
+    "FAILS",
+    "HOLDS",
+    "REACHED_LABEL",
+    "SIGNIFICANCE",
+    "STEPS_T_LABEL",
+    "STEPS_WILCOXON_LABEL",
+    "UNKNOWN",
+    "Metrics",
+    "_and",
+    "_ci_of",
+    "_get",
+    "_interval",
+    "_num",
+    "_percent_cell",
+    "fmt",
+    "fmt_ci",
+    "fmt_ci_suffix",
+    "fmt_p",
+    "fmt_pm",
+    "key_value_table",
+    "mean_cell",
+    "methods_of",
+    "pairing_note",
+    "runs_caption",
+    "settings_table",
+    "timings_table",
+    "to_html",
+    "to_markdown",
+]
+"""The cells' helpers stay importable from here."""
 
 
 # --- the result tables ----------------------------------------------------------------------
@@ -482,80 +371,3 @@ def first_actions_table(actions: Mapping[str, pd.DataFrame]) -> pd.DataFrame:
                 }
             )
     return pd.DataFrame(rows)
-
-
-# --- the paper comparison -------------------------------------------------------------------
-
-
-def _flatten(prefix: str, value: Any, out: list[tuple[str, str]]) -> None:
-    if isinstance(value, dict) and value:
-        for k, v in value.items():
-            _flatten(f"{prefix}.{k}" if prefix else str(k), v, out)
-    elif isinstance(value, (list, tuple)):
-        out.append((prefix, "[" + ", ".join(str(v) for v in value) + "]"))
-    else:
-        out.append((prefix, "{}" if isinstance(value, dict) else str(value)))
-
-
-def settings_table(params: Mapping[str, Any]) -> pd.DataFrame:
-    """Every params.yaml key (dotted) with its value."""
-    rows: list[tuple[str, str]] = []
-    _flatten("", dict(params), rows)
-    return pd.DataFrame(rows, columns=["setting", "value"])
-
-
-def key_value_table(items: Mapping[str, Any], key: str, value: str) -> pd.DataFrame:
-    """A two-column table from a mapping."""
-    return pd.DataFrame([(k, str(v)) for k, v in items.items()], columns=[key, value])
-
-
-def timings_table(timings: Mapping[str, float] | None, stages: Sequence[str]) -> pd.DataFrame:
-    """Seconds per stage: the stages of ``dvc.lock`` (or the pipeline's), then any others timed.
-
-    ``timings`` is ``reports/timings.json`` (``None`` when it was not written): a stage
-    without an entry says ``not recorded``.
-    """
-    timings = timings or {}
-    names = list(dict.fromkeys([*stages, *timings]))
-    rows = [(n, "not recorded" if n not in timings else f"{float(timings[n]):.1f}") for n in names]
-    if timings:
-        rows.append(("total (recorded)", f"{sum(float(v) for v in timings.values()):.1f}"))
-    return pd.DataFrame(rows, columns=["stage", "seconds"])
-
-
-# --- markup ---------------------------------------------------------------------------------
-
-
-def to_html(frame: pd.DataFrame, table_id: str) -> str:
-    """A plain HTML table (escaped text, no index) with an id; verdict cells get a class."""
-    head = "".join(f"<th>{html.escape(str(c))}</th>" for c in frame.columns)
-    body = []
-    for row in frame.itertuples(index=False):
-        cells = []
-        for c, v in zip(frame.columns, row, strict=True):
-            text = str(v)
-            cls = ""
-            if c == "verdict":
-                cls = {HOLDS: "holds", FAILS: "fails", UNKNOWN: "unknown"}.get(text, "")
-            cells.append(
-                f'<td class="{cls}">{html.escape(text)}</td>' if cls else f"<td>{html.escape(text)}</td>"
-            )
-        body.append("<tr>" + "".join(cells) + "</tr>")
-    return (
-        f'<table id="{html.escape(table_id)}"><thead><tr>{head}</tr></thead>'
-        f"<tbody>{''.join(body)}</tbody></table>"
-    )
-
-
-def _md_cell(v: Any) -> str:
-    return str(v).replace("|", "\\|").replace("\n", " ")
-
-
-def to_markdown(frame: pd.DataFrame) -> str:
-    """A GitHub-flavoured pipe table."""
-    lines = [
-        "| " + " | ".join(_md_cell(c) for c in frame.columns) + " |",
-        "|" + "|".join(" --- " for _ in frame.columns) + "|",
-    ]
-    lines += ["| " + " | ".join(_md_cell(v) for v in row) + " |" for row in frame.itertuples(index=False)]
-    return "\n".join(lines)
