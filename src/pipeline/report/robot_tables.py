@@ -279,7 +279,7 @@ def _final_values(m: Metrics, key: str = "final_shape_error_mean") -> dict[str, 
 def robot_claims(metrics: Mapping[str, Metrics], training_object: str) -> pd.DataFrame:
     """Each ordering of the paper's robot experiment, the cell's numbers beside, and whether it holds.
 
-    Columns ``section, claim, paper, ours, verdict`` (as :func:`pipeline.report.tables.paper_comparison`).
+    Columns ``section, claim, paper, ours, verdict`` (as :func:`pipeline.report.claims.paper_comparison`).
     """
     rows = []
     order = " < ".join(PAPER_ORDER)
