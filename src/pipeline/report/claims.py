@@ -84,7 +84,9 @@ def _task_claims(obj: str, m: Metrics) -> list[dict[str, str]]:
             _less(gt, prop, strict=False),
         )
     ]
-    for other in ("Geometric", "Random"):
+    # Geometric and Random always (an absent one is not evaluable); the learned baselines where run.
+    others = ["Geometric", "Random", *(k for k in LEARNED_BASELINES if final.get(k) is not None)]
+    for other in others:
         out.append(
             _claim(
                 section,
@@ -94,17 +96,6 @@ def _task_claims(obj: str, m: Metrics) -> list[dict[str, str]]:
                 _less(prop, final.get(other)),
             )
         )
-    for other in LEARNED_BASELINES:
-        if final.get(other) is not None:
-            out.append(
-                _claim(
-                    section,
-                    f"final error: Proposed < {other}",
-                    _paper_order(readout, "Proposed", other, "<"),
-                    _pair_text(prop, final.get(other), "<", p=_get(m, other, "p_value_vs_proposed")),
-                    _less(prop, final.get(other)),
-                )
-            )
     sized = [k for k in DIRECTREG_BY_DATA if final.get(k) is not None]
     if len(sized) >= 2:
         values = [final[k] for k in sized]

@@ -10,7 +10,6 @@ Every sentence of :func:`planners_findings` is computed from those numbers.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -19,6 +18,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
+from pipeline.report.cells import _num
 from pipeline.report.figures import ERROR_LABEL, to_png
 from pipeline.report.tables import DASH, fmt, fmt_pm
 
@@ -55,16 +55,6 @@ class Series:
 
     def entry(self, k: int) -> Mapping[str, Any] | None:
         return self.entries[self.budgets.index(k)] if k in self.budgets else None
-
-
-def _num(x: Any) -> float | None:
-    if x is None or isinstance(x, bool):
-        return None
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        return None
-    return v if math.isfinite(v) else None
 
 
 def series(data: Mapping[str, Any]) -> list[Series]:

@@ -10,7 +10,6 @@ written in.
 from __future__ import annotations
 
 import itertools
-import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -18,6 +17,7 @@ import pandas as pd
 
 from pipeline.algorithms.statistics import censored_wilcoxon_p
 from pipeline.report import paper
+from pipeline.report.cells import _num
 from pipeline.report.figures import order_methods
 from pipeline.report.tables import (
     DASH,
@@ -47,16 +47,6 @@ COMPARISONS = (
     ("t = 1 prediction error rate", "t1_prediction_error_rate_pct_mean", "p_value_t1_rate_vs_proposed", " %"),
 )
 """What Proposed and Proposed-2in are compared on: label, mean key, p-value key, unit."""
-
-
-def _num(x: Any) -> float | None:
-    if x is None or isinstance(x, bool):
-        return None
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        return None
-    return v if math.isfinite(v) else None
 
 
 def _get(m: Metrics, method: str, key: str) -> float | None:
