@@ -7,9 +7,19 @@ stages:
     cmd: grind prepare --params params.yaml --out-dir data/clouds --timing reports/timings/prepare.json
     deps:
       - data/objects
-      - src/pipeline/stages/prepare.py
-      - src/pipeline/objects
+      - src/pipeline/geometry
       - src/pipeline/io
+      - src/pipeline/objects
+      - src/pipeline/stages/__init__.py
+      - src/pipeline/stages/command.py
+      - src/pipeline/stages/prepare.py
+      - src/pipeline/__init__.py
+      - src/pipeline/cli.py
+      - src/pipeline/config.py
+      - src/pipeline/console.py
+      - src/pipeline/constants.py
+      - src/pipeline/errors.py
+      - src/pipeline/types.py
     params:
       - objects
       - prepare
@@ -26,10 +36,25 @@ stages:
       --out data/collect/seed${item.seed}.parquet --timing reports/timings/collect-seed${item.seed}.json
     deps:
       - data/clouds
-      - src/pipeline/stages/collect.py
-      - src/pipeline/algorithms/mbrl.py
-      - src/pipeline/sim
+      - src/pipeline/algorithms
       - src/pipeline/geometry
+      - src/pipeline/io
+      - src/pipeline/models
+      - src/pipeline/objects
+      - src/pipeline/planning
+      - src/pipeline/sim
+      - src/pipeline/stages/__init__.py
+      - src/pipeline/stages/collect.py
+      - src/pipeline/stages/command.py
+      - src/pipeline/__init__.py
+      - src/pipeline/cli.py
+      - src/pipeline/config.py
+      - src/pipeline/console.py
+      - src/pipeline/errors.py
+      - src/pipeline/run_names.py
+      - src/pipeline/seeds.py
+      - src/pipeline/tracking.py
+      - src/pipeline/types.py
     params:
       - collect
       - sim
@@ -52,12 +77,25 @@ stages:
     deps:
       - data/clouds
       - data/collect/seed${item.seed}.parquet
-      - src/pipeline/stages/mbrl.py
       - src/pipeline/algorithms
-      - src/pipeline/models
-      - src/pipeline/planning
       - src/pipeline/geometry
+      - src/pipeline/io
+      - src/pipeline/models
+      - src/pipeline/objects
+      - src/pipeline/planning
       - src/pipeline/sim
+      - src/pipeline/stages/__init__.py
+      - src/pipeline/stages/command.py
+      - src/pipeline/stages/mbrl.py
+      - src/pipeline/__init__.py
+      - src/pipeline/cli.py
+      - src/pipeline/config.py
+      - src/pipeline/console.py
+      - src/pipeline/errors.py
+      - src/pipeline/run_names.py
+      - src/pipeline/seeds.py
+      - src/pipeline/tracking.py
+      - src/pipeline/types.py
     params:
       - collect.object
       - mbrl.n_episodes
@@ -89,12 +127,25 @@ stages:
     deps:
       - data/clouds
       - models/csdm/${collect.object}
-      - src/pipeline/stages/evaluate.py
       - src/pipeline/algorithms
-      - src/pipeline/models
-      - src/pipeline/planning
       - src/pipeline/geometry
+      - src/pipeline/io
+      - src/pipeline/models
+      - src/pipeline/objects
+      - src/pipeline/planning
       - src/pipeline/sim
+      - src/pipeline/stages/__init__.py
+      - src/pipeline/stages/command.py
+      - src/pipeline/stages/evaluate.py
+      - src/pipeline/__init__.py
+      - src/pipeline/cli.py
+      - src/pipeline/config.py
+      - src/pipeline/console.py
+      - src/pipeline/constants.py
+      - src/pipeline/errors.py
+      - src/pipeline/run_names.py
+      - src/pipeline/tracking.py
+      - src/pipeline/types.py
     params:
       - evaluate
       - mbrl.seeds
@@ -127,13 +178,26 @@ stages:
       deps:
         - data/clouds
         - models/csdm/${collect.object}
-        - src/pipeline/stages/generalize.py
-        - src/pipeline/stages/evaluate.py
         - src/pipeline/algorithms
-        - src/pipeline/models
-        - src/pipeline/planning
         - src/pipeline/geometry
+        - src/pipeline/io
+        - src/pipeline/models
+        - src/pipeline/objects
+        - src/pipeline/planning
         - src/pipeline/sim
+        - src/pipeline/stages/__init__.py
+        - src/pipeline/stages/command.py
+        - src/pipeline/stages/evaluate.py
+        - src/pipeline/stages/generalize.py
+        - src/pipeline/__init__.py
+        - src/pipeline/cli.py
+        - src/pipeline/config.py
+        - src/pipeline/console.py
+        - src/pipeline/constants.py
+        - src/pipeline/errors.py
+        - src/pipeline/run_names.py
+        - src/pipeline/tracking.py
+        - src/pipeline/types.py
       params:
         - generalize
         - mbrl.seeds
@@ -159,12 +223,24 @@ stages:
       --out reports/metrics/planners.json --timing reports/timings/planners.json
     deps:
       - data/clouds
-      - src/pipeline/stages/planners.py
-      - src/pipeline/planning
-      - src/pipeline/models
-      - src/pipeline/geometry
-      - src/pipeline/sim
       - src/pipeline/algorithms
+      - src/pipeline/geometry
+      - src/pipeline/io
+      - src/pipeline/models
+      - src/pipeline/objects
+      - src/pipeline/planning
+      - src/pipeline/sim
+      - src/pipeline/stages/__init__.py
+      - src/pipeline/stages/command.py
+      - src/pipeline/stages/planners.py
+      - src/pipeline/__init__.py
+      - src/pipeline/cli.py
+      - src/pipeline/config.py
+      - src/pipeline/console.py
+      - src/pipeline/errors.py
+      - src/pipeline/run_names.py
+      - src/pipeline/tracking.py
+      - src/pipeline/types.py
     params:
       - planners
       - mpc
@@ -181,10 +257,25 @@ stages:
       --timing reports/timings/sac-train.json
     deps:
       - data/clouds
-      - src/pipeline/sac
-      - src/pipeline/stages/sac.py
-      - src/pipeline/sim
+      - src/pipeline/algorithms
       - src/pipeline/geometry
+      - src/pipeline/io
+      - src/pipeline/models
+      - src/pipeline/objects
+      - src/pipeline/planning
+      - src/pipeline/sac
+      - src/pipeline/sim
+      - src/pipeline/stages/__init__.py
+      - src/pipeline/stages/command.py
+      - src/pipeline/stages/sac.py
+      - src/pipeline/__init__.py
+      - src/pipeline/cli.py
+      - src/pipeline/config.py
+      - src/pipeline/console.py
+      - src/pipeline/errors.py
+      - src/pipeline/run_names.py
+      - src/pipeline/tracking.py
+      - src/pipeline/types.py
     params:
       - sac
       - sim
@@ -205,12 +296,23 @@ stages:
         --out data/directreg/${key}.npz --timing reports/timings/directreg-data-${key}.json
       deps:
         - data/clouds
-        - src/pipeline/stages/directreg_data.py
-        - src/pipeline/stages/directreg_config.py
-        - src/pipeline/directreg/dataset.py
-        - src/pipeline/directreg/storage.py
-        - src/pipeline/sim
+        - src/pipeline/directreg
         - src/pipeline/geometry
+        - src/pipeline/io
+        - src/pipeline/models
+        - src/pipeline/objects
+        - src/pipeline/sim
+        - src/pipeline/stages/__init__.py
+        - src/pipeline/stages/command.py
+        - src/pipeline/stages/directreg_data.py
+        - src/pipeline/__init__.py
+        - src/pipeline/cli.py
+        - src/pipeline/config.py
+        - src/pipeline/console.py
+        - src/pipeline/errors.py
+        - src/pipeline/run_names.py
+        - src/pipeline/tracking.py
+        - src/pipeline/types.py
       params:
         - directreg.variants.${key}
         - directreg.points
@@ -231,9 +333,24 @@ stages:
         --timing reports/timings/directreg-train-${key}.json
       deps:
         - data/directreg/${key}.npz
-        - src/pipeline/stages/directreg_train.py
-        - src/pipeline/stages/directreg_config.py
         - src/pipeline/directreg
+        - src/pipeline/geometry
+        - src/pipeline/io
+        - src/pipeline/models
+        - src/pipeline/objects
+        - src/pipeline/sim
+        - src/pipeline/stages/__init__.py
+        - src/pipeline/stages/command.py
+        - src/pipeline/stages/directreg_data.py
+        - src/pipeline/stages/directreg_train.py
+        - src/pipeline/__init__.py
+        - src/pipeline/cli.py
+        - src/pipeline/config.py
+        - src/pipeline/console.py
+        - src/pipeline/errors.py
+        - src/pipeline/run_names.py
+        - src/pipeline/tracking.py
+        - src/pipeline/types.py
       params:
         - directreg.variants.${key}
         - directreg.points
@@ -263,12 +380,23 @@ stages:
         --out data/directreg/${key}.npz --timing reports/timings/directreg-data-${key}.json
       deps:
         - data/clouds
-        - src/pipeline/stages/directreg_data.py
-        - src/pipeline/stages/directreg_config.py
-        - src/pipeline/directreg/dataset.py
-        - src/pipeline/directreg/storage.py
-        - src/pipeline/sim
+        - src/pipeline/directreg
         - src/pipeline/geometry
+        - src/pipeline/io
+        - src/pipeline/models
+        - src/pipeline/objects
+        - src/pipeline/sim
+        - src/pipeline/stages/__init__.py
+        - src/pipeline/stages/command.py
+        - src/pipeline/stages/directreg_data.py
+        - src/pipeline/__init__.py
+        - src/pipeline/cli.py
+        - src/pipeline/config.py
+        - src/pipeline/console.py
+        - src/pipeline/errors.py
+        - src/pipeline/run_names.py
+        - src/pipeline/tracking.py
+        - src/pipeline/types.py
       params:
         - directreg.long_variants.${key}
         - directreg.points
@@ -290,9 +418,24 @@ stages:
         --timing reports/timings/directreg-train-${key}.json
       deps:
         - data/directreg/${key}.npz
-        - src/pipeline/stages/directreg_train.py
-        - src/pipeline/stages/directreg_config.py
         - src/pipeline/directreg
+        - src/pipeline/geometry
+        - src/pipeline/io
+        - src/pipeline/models
+        - src/pipeline/objects
+        - src/pipeline/sim
+        - src/pipeline/stages/__init__.py
+        - src/pipeline/stages/command.py
+        - src/pipeline/stages/directreg_data.py
+        - src/pipeline/stages/directreg_train.py
+        - src/pipeline/__init__.py
+        - src/pipeline/cli.py
+        - src/pipeline/config.py
+        - src/pipeline/console.py
+        - src/pipeline/errors.py
+        - src/pipeline/run_names.py
+        - src/pipeline/tracking.py
+        - src/pipeline/types.py
       params:
         - directreg.long_variants.${key}
         - directreg.points
@@ -330,15 +473,28 @@ stages:
         - models/sac/MFRL-SAC
         - reports/metrics/${item}.json
         - reports/runs/${item}.parquet
-        - src/pipeline/stages/baselines.py
-        - src/pipeline/stages/evaluate.py
-        - src/pipeline/stages/directreg_config.py
-        - src/pipeline/directreg
-        - src/pipeline/sac
         - src/pipeline/algorithms
-        - src/pipeline/planning
+        - src/pipeline/directreg
         - src/pipeline/geometry
+        - src/pipeline/io
+        - src/pipeline/models
+        - src/pipeline/objects
+        - src/pipeline/planning
+        - src/pipeline/sac
         - src/pipeline/sim
+        - src/pipeline/stages/__init__.py
+        - src/pipeline/stages/baselines.py
+        - src/pipeline/stages/command.py
+        - src/pipeline/stages/evaluate.py
+        - src/pipeline/__init__.py
+        - src/pipeline/cli.py
+        - src/pipeline/config.py
+        - src/pipeline/console.py
+        - src/pipeline/constants.py
+        - src/pipeline/errors.py
+        - src/pipeline/run_names.py
+        - src/pipeline/tracking.py
+        - src/pipeline/types.py
       params:
         - baselines
         - directreg
@@ -372,16 +528,26 @@ stages:
       --timing reports/timings/robot-collect-seed${item.seed}.json
     deps:
       - data/clouds
-      - src/pipeline/stages/robot_collect.py
-      - src/pipeline/stages/robot_config.py
-      - src/pipeline/stages/cell_setup.py
-      - src/pipeline/stages/cell_cost.py
-      - src/pipeline/algorithms/cell_lab.py
-      - src/pipeline/algorithms/cell_session.py
-      - src/pipeline/perception
-      - src/pipeline/io
-      - src/pipeline/sim
+      - src/pipeline/algorithms
       - src/pipeline/geometry
+      - src/pipeline/io
+      - src/pipeline/models
+      - src/pipeline/objects
+      - src/pipeline/perception
+      - src/pipeline/planning
+      - src/pipeline/sim
+      - src/pipeline/stages/__init__.py
+      - src/pipeline/stages/command.py
+      - src/pipeline/stages/robot_collect.py
+      - src/pipeline/__init__.py
+      - src/pipeline/cli.py
+      - src/pipeline/config.py
+      - src/pipeline/console.py
+      - src/pipeline/constants.py
+      - src/pipeline/errors.py
+      - src/pipeline/run_names.py
+      - src/pipeline/tracking.py
+      - src/pipeline/types.py
     params:
       - objects
       - robot
@@ -410,17 +576,27 @@ stages:
     deps:
       - data/clouds
       - data/robot/collect/seed${item.seed}.parquet
-      - src/pipeline/stages/robot_mbrl.py
-      - src/pipeline/stages/robot_config.py
-      - src/pipeline/stages/cell_setup.py
-      - src/pipeline/stages/cell_cost.py
       - src/pipeline/algorithms
-      - src/pipeline/perception
-      - src/pipeline/models
-      - src/pipeline/planning
-      - src/pipeline/io
-      - src/pipeline/sim
       - src/pipeline/geometry
+      - src/pipeline/io
+      - src/pipeline/models
+      - src/pipeline/objects
+      - src/pipeline/perception
+      - src/pipeline/planning
+      - src/pipeline/sim
+      - src/pipeline/stages/__init__.py
+      - src/pipeline/stages/command.py
+      - src/pipeline/stages/robot_mbrl.py
+      - src/pipeline/stages/train.py
+      - src/pipeline/__init__.py
+      - src/pipeline/cli.py
+      - src/pipeline/config.py
+      - src/pipeline/console.py
+      - src/pipeline/constants.py
+      - src/pipeline/errors.py
+      - src/pipeline/run_names.py
+      - src/pipeline/tracking.py
+      - src/pipeline/types.py
     params:
       - objects
       - robot
@@ -454,17 +630,26 @@ stages:
       deps:
         - data/clouds
         - models/robot/${robot.object}
-        - src/pipeline/stages/robot_evaluate.py
-        - src/pipeline/stages/robot_config.py
-        - src/pipeline/stages/cell_setup.py
-        - src/pipeline/stages/cell_cost.py
         - src/pipeline/algorithms
-        - src/pipeline/perception
-        - src/pipeline/models
-        - src/pipeline/planning
-        - src/pipeline/io
-        - src/pipeline/sim
         - src/pipeline/geometry
+        - src/pipeline/io
+        - src/pipeline/models
+        - src/pipeline/objects
+        - src/pipeline/perception
+        - src/pipeline/planning
+        - src/pipeline/sim
+        - src/pipeline/stages/__init__.py
+        - src/pipeline/stages/command.py
+        - src/pipeline/stages/robot_evaluate.py
+        - src/pipeline/__init__.py
+        - src/pipeline/cli.py
+        - src/pipeline/config.py
+        - src/pipeline/console.py
+        - src/pipeline/constants.py
+        - src/pipeline/errors.py
+        - src/pipeline/run_names.py
+        - src/pipeline/tracking.py
+        - src/pipeline/types.py
       params:
         - objects
         - robot
@@ -503,9 +688,26 @@ stages:
       - reports/timings
       - reports/robot
       - data/clouds
+      - src/pipeline/algorithms
+      - src/pipeline/geometry
+      - src/pipeline/io
+      - src/pipeline/models
+      - src/pipeline/objects
+      - src/pipeline/planning
       - src/pipeline/report
-      - src/pipeline/stages/report.py
+      - src/pipeline/sim
       - src/pipeline/viz
+      - src/pipeline/stages/__init__.py
+      - src/pipeline/stages/command.py
+      - src/pipeline/stages/report.py
+      - src/pipeline/__init__.py
+      - src/pipeline/cli.py
+      - src/pipeline/config.py
+      - src/pipeline/console.py
+      - src/pipeline/constants.py
+      - src/pipeline/errors.py
+      - src/pipeline/run_names.py
+      - src/pipeline/types.py
     params:
       - evaluate
       - generalize

@@ -12,11 +12,12 @@ import pytest
 from scipy import stats
 from typer.testing import CliRunner
 
+from pipeline.algorithms.comparison import episodes_from_table, summarize_baselines
 from pipeline.algorithms.episode import STEP_COLUMNS, Episode
 from pipeline.algorithms.evaluation import summarize
 from pipeline.cli import app
 from pipeline.report import baselines as report_baselines
-from pipeline.stages.baselines import episodes_from_table, protocol_for, summarize_baselines
+from pipeline.stages.baselines import protocol_for
 
 T = 4
 PROPOSED = [1.00, 1.02, 0.98, 1.01, 0.99, 1.00]

@@ -13,6 +13,7 @@ from typer.testing import CliRunner
 
 from pipeline.cli import app
 from pipeline.directreg.autoencoder import chamfer_torch, match_to_target
+from pipeline.directreg.config import DirectRegConfig
 from pipeline.directreg.dataset import TransitionData, generate, subsample_index
 from pipeline.directreg.evaluator import DirectRegEvaluator
 from pipeline.directreg.policy import directreg_policy, load_directreg, load_variant
@@ -27,9 +28,9 @@ from pipeline.directreg.training import (
 )
 from pipeline.errors import InputError
 from pipeline.geometry import chamfer_bruteforce
+from pipeline.objects.prepared import PreparedObject
+from pipeline.planning.mpc_config import MPCConfig
 from pipeline.sim.resistance import ResistanceModel
-from pipeline.stages.directreg_config import DirectRegConfig
-from pipeline.stages.shared import MPCConfig, PreparedObject
 
 ROOT = Path(__file__).resolve().parents[1]
 LOWER = np.array([-25.0, -25.0, 14.0])
@@ -221,7 +222,7 @@ def _invoke(*args: str) -> str:
 def test_tiny_stages_run_end_to_end(tiny: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import mlflow
 
-    from pipeline.stages.shared import load_prepared
+    from pipeline.io.prepared import load_prepared
 
     monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tiny / 'mlflow.db'}")
     data = load_transitions(tiny / "data/directreg/DirectReg-M.npz")

@@ -17,18 +17,21 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from pipeline.algorithms.comparison import evaluate_object
 from pipeline.algorithms.evaluation import run_methods
+from pipeline.algorithms.evaluation_config import EvaluateConfig
 from pipeline.algorithms.mbrl import DATA_COLUMNS, EpisodeOutcome, collect_initial, run_mbrl, train_csdm
 from pipeline.algorithms.policies import MPCPolicy, Policy, RandomPolicy
 from pipeline.config import load_section
 from pipeline.geometry import chamfer
 from pipeline.models.deviation import TrueDeviation
+from pipeline.objects.prepared import PreparedObject
 from pipeline.planning.mpc import MPC
+from pipeline.planning.mpc_config import MPCConfig, make_mpc
 from pipeline.planning.optimizers import OptimizerResult, RandomShooting
 from pipeline.planning.rollout import RolloutEvaluator
 from pipeline.sim import GrindingSimulator, ResistanceModel
-from pipeline.stages.evaluate import EvaluateConfig, evaluate_object
-from pipeline.stages.shared import MPCConfig, PreparedObject, make_mpc, make_simulator
+from pipeline.sim.simulator import make_simulator
 
 pytestmark = pytest.mark.filterwarnings("ignore::sklearn.exceptions.ConvergenceWarning")
 
@@ -200,7 +203,7 @@ def tiny_a() -> tuple[PreparedObject, EvaluateConfig, MPCConfig, ResistanceModel
     """Object A prepared as params.tiny.yaml prepares it (D = 256), and its evaluate, mpc and
     sim sections."""
     from pipeline.io.meshes import load_mesh
-    from pipeline.stages.prepare import PrepareConfig, object_rng, prepare_object
+    from pipeline.objects.preparation import PrepareConfig, object_rng, prepare_object
 
     meshes = [ROOT / "data/objects/A_initial.stl", ROOT / "data/objects/A_target.stl"]
     if not all(p.exists() for p in meshes):

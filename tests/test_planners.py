@@ -473,9 +473,10 @@ def test_planners_stage_rejects_a_zero_budget_in_one_line(tiny: Path) -> None:
 
 def test_compare_planners_is_deterministic(tiny: Path) -> None:
     """The core twice with the same seed: the same final errors, every planner and K."""
+    from pipeline.io.prepared import load_prepared
+    from pipeline.planning.mpc_config import MPCConfig
     from pipeline.sim.resistance import ResistanceModel
     from pipeline.stages.planners import compare_planners
-    from pipeline.stages.shared import MPCConfig, load_prepared
 
     obj = load_prepared(tiny / "data/clouds", "A")
     cfg = PlannersConfig(budgets=(8,), planners=("random_shooting", "icem", "mppi"), runs=2, steps=2)

@@ -530,7 +530,7 @@ def test_train_csdm_learns_the_stop_from_the_stopped_rows():
 def test_a_cells_constant_stop_term_adds_the_penalty_to_the_papers_cost(workpiece):
     """ConstantStopEvaluator (a cell's `stop_cost: constant`): the paper's cost plus 1000 x the
     mean predicted stop probability over the horizon; with the stop term off, the paper's cost."""
-    from pipeline.stages.cell_cost import ConstantStopEvaluator
+    from pipeline.planning.cell_cost import ConstantStopEvaluator
 
     initial, target = workpiece
     z = np.linspace(14.5, 20.0, 12)

@@ -19,8 +19,8 @@ from pipeline.config import from_mapping
 from pipeline.errors import InputError
 from pipeline.geometry import chamfer, overcuts
 from pipeline.objects.bounds import action_bounds, derive_z_range, support, tilt_grid_normals
+from pipeline.objects.preparation import PrepareConfig, object_rng, prepare_object
 from pipeline.objects.sampling import farthest_point_indices, sample_surface_even
-from pipeline.stages.prepare import PrepareConfig, object_rng, prepare_object
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -66,7 +66,7 @@ def project(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def tiny_object(work: Path):  # type: ignore[no-untyped-def]
-    from pipeline.stages.shared import load_prepared
+    from pipeline.io.prepared import load_prepared
 
     return load_prepared(work / "data/clouds", "A")
 

@@ -16,13 +16,19 @@ MLflow, pandas and scikit-learn are imported inside the functions that use them:
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import subprocess
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from pipeline.console import console
+from pipeline.errors import InputError
+from pipeline.run_names import run_tag
 
 if TYPE_CHECKING:
     import mlflow
@@ -285,3 +291,63 @@ def load_csdm(uri_or_path: str | Path) -> CSDM:
     pipeline = mlflow.sklearn.load_model(uri)
     stop = (info.metadata or {}).get("stop_model")
     return CSDM.from_pipelines(inputs, [pipeline], None if stop is None else StopModel.from_dict(stop))
+
+
+@dataclass(frozen=True)
+class LoadedCSDM:
+    model: CSDM
+    source: str
+    data_steps: int
+    reference_error: float
+
+
+def load_trained(
+    models_dir: Path, seeds: tuple[int, ...], alpha: float, episodes_back: int
+) -> list[LoadedCSDM]:
+    """The CSDMs of the last ``episodes_back`` episodes of each seed.
+
+    The final episode's comes from the MLflow registry by name and version (as
+    ``grind mbrl`` recorded them); earlier ones from the local model folders. If the
+    registry is unreachable the local copy of the final one is used, and that is said.
+    """
+    out = []
+    for seed in seeds:
+        folder = models_dir / run_tag(seed, alpha)
+        info_path = folder / "registered.json"
+        if not info_path.is_file():
+            raise InputError("no trained CSDM here (run `grind mbrl` for this seed and alpha)", folder)
+        info = json.loads(info_path.read_text(encoding="utf-8"))
+        final = int(info["episode"])
+        for episode in range(final - episodes_back + 1, final + 1):
+            local = folder / f"episode_{episode:02d}"
+            if not local.is_dir():
+                raise InputError("CSDM model folder missing", local)
+            source = str(local)
+            if episode == final:
+                uri = f"models:/{info['name']}/{info['version']}"
+                try:
+                    model = load_csdm(uri)
+                    source = uri
+                except Exception as exc:  # registry gone or moved: the local copy is the same model
+                    console.print(f"evaluate: {uri} not loadable ({type(exc).__name__}); using {local}")
+                    model = load_csdm(local)
+            else:
+                model = load_csdm(local)
+            steps = int(info["data_steps"]) if episode == final else -1
+            out.append(LoadedCSDM(model, source, steps, float(info["reference_error"])))
+    return out
+
+
+def mlflow_record(
+    stage: str, obj_name: str, config: dict[str, Any], seed: int
+) -> Callable[[str, int], contextlib.AbstractContextManager[Callable[[str, float, int], None]]]:
+    """An episode record (:data:`pipeline.algorithms.comparison.EpisodeRecord`) that makes each
+    (method, run) an MLflow run of the stage's experiment, open while its episode runs."""
+
+    @contextlib.contextmanager
+    def record(method: str, r: int) -> Iterator[Callable[[str, float, int], None]]:
+        tags = {"object": obj_name, "method": method, "seed": str(seed + r), "run": str(r)}
+        with stage_run(stage, f"{stage}-{obj_name}-{method}-run{r}", config, tags):
+            yield log_step
+
+    return record

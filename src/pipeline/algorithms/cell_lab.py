@@ -20,7 +20,7 @@ import trimesh
 from pipeline.algorithms.cell_session import RecordedSession, record_session
 from pipeline.algorithms.episode import Episode
 from pipeline.algorithms.mbrl import train_csdm
-from pipeline.algorithms.next_cut import CellTargets, Observation, observe
+from pipeline.algorithms.next_cut import Observation, observe
 from pipeline.algorithms.policies import MPCPolicy, Policy
 from pipeline.io.atomic import write_json_atomic
 from pipeline.io.bags import read_session, write_session
@@ -28,6 +28,7 @@ from pipeline.io.recording import RecordingTopics
 from pipeline.models.csdm import CSDM
 from pipeline.perception.registration import ReferenceSurface
 from pipeline.perception.steps import IngestSettings, csdm_table, ingest_session
+from pipeline.planning.cell_planner import CellTargets
 from pipeline.planning.mpc import MPC
 from pipeline.sim.robot_cell import RobotCell, RobotCellModel
 from pipeline.sim.scanner import ScannerModel

@@ -28,19 +28,6 @@ target point in place."""
 
 
 @dataclass(frozen=True)
-class CellTargets:
-    """An object's target as the planner on a real cell compares with it."""
-
-    visible: Cloud
-    """``(D, 3)`` the target as the sensor sees it (the Chamfer's target)."""
-    full: Cloud
-    """``(Dt, 3)`` the whole target cloud (the over-cut check)."""
-    reference_error: float
-    """``d_CD`` of the initial shape as the sensor sees it against :attr:`visible`, mm^2 (eta's
-    reference, paper eq. 7)."""
-
-
-@dataclass(frozen=True)
 class Observation:
     """A scan once registered, and the planner's state from it."""
 

@@ -8,7 +8,7 @@ optimizer, budget (K, H), depth sampling and finishing rule (``planner_options(m
 :class:`~pipeline.models.deviation.ZeroDeviation` as the (unused) deviation model.
 
 This module is the room's bridge to the stages: it builds the MPC from the ``mpc`` section
-through :func:`pipeline.stages.shared.make_mpc`, imported when a policy is built.
+through :func:`pipeline.planning.mpc_config.make_mpc`, imported when a policy is built.
 """
 
 from __future__ import annotations
@@ -22,8 +22,9 @@ from pipeline.directreg.storage import load_model
 if TYPE_CHECKING:
     from pipeline.algorithms.policies import MPCPolicy
     from pipeline.directreg.transition import DirectRegNet
+    from pipeline.objects.prepared import PreparedObject
+    from pipeline.planning.mpc_config import MPCConfig
     from pipeline.planning.rollout import RolloutEvaluator
-    from pipeline.stages.shared import MPCConfig, PreparedObject
 
 
 @dataclass(frozen=True)
@@ -95,12 +96,12 @@ def directreg_policy(
     ``alpha`` only sets eta, which multiplies a variance DirectReg does not have; it is taken
     so that the call reads like every other method's. The over-cut rule and tolerance are the
     ones the model was trained with (``directreg.overcut``), unless given; ``sampling``: a depth
-    sampling other than the ``mpc`` section's (as :func:`~pipeline.stages.shared.make_mpc` takes it).
+    sampling other than the ``mpc`` section's (as :func:`~pipeline.planning.mpc_config.make_mpc` takes it).
     """
     from pipeline.algorithms.policies import MPCPolicy
     from pipeline.directreg.evaluator import DirectRegEvaluator
     from pipeline.models.deviation import ZeroDeviation
-    from pipeline.stages.shared import make_mpc
+    from pipeline.planning.mpc_config import make_mpc
 
     evaluator = DirectRegEvaluator(
         model.net, obj.target, obj.initial, mpc_cfg.overcut_penalty, mpc_cfg.stop_price,

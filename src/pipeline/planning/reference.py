@@ -13,7 +13,7 @@ import torch
 
 from pipeline.geometry.planes import plane_frames
 from pipeline.models.deviation import DeviationModel, predict_deviation
-from pipeline.planning.rollout import StepOutcomes, empty_outcomes
+from pipeline.planning.cost import StepOutcomes, empty_outcomes
 from pipeline.types import FloatArray
 
 EXACT_CDIST = "donot_use_mm_for_euclid_dist"

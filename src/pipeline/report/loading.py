@@ -12,7 +12,10 @@ from typing import Any, TypeVar
 
 import pandas as pd
 
+from pipeline.algorithms.evaluation_config import EvaluateConfig, GeneralizeConfig
+from pipeline.algorithms.mbrl_config import MBRLConfig
 from pipeline.config import from_mapping, read_params
+from pipeline.console import console
 from pipeline.errors import InputError
 from pipeline.io.atomic import atomic_path, write_text_atomic
 from pipeline.io.clouds import read_cloud
@@ -41,11 +44,7 @@ from pipeline.report.readers import (
     read_timings,
 )
 from pipeline.report.robot import LEARNING_COLUMNS, RobotInputs, robot_settings
-from pipeline.stages.common import console
-from pipeline.stages.evaluate import EvaluateConfig
-from pipeline.stages.generalize import GeneralizeConfig
-from pipeline.stages.mbrl import MBRLConfig
-from pipeline.stages.shared import run_tag
+from pipeline.run_names import run_tag
 from pipeline.types import Cloud
 from pipeline.viz.render import render_views
 

@@ -30,7 +30,7 @@ from pipeline.types import Cloud, FloatArray
 if TYPE_CHECKING:
     from stable_baselines3 import SAC
 
-    from pipeline.stages.shared import PreparedObject
+    from pipeline.objects.prepared import PreparedObject
 
 METHOD = "MFRL-SAC"
 """The method's name in the evaluation's tables and ``reports/metrics/*.json``."""

@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from pipeline.geometry import action_to_plane, chamfer, psi_s, removal_features
 from pipeline.sim.resistance import ResistanceModel
 from pipeline.types import Cloud, FloatArray
+
+if TYPE_CHECKING:
+    from pipeline.objects.prepared import PreparedObject
 
 
 @dataclass(frozen=True)
@@ -110,3 +114,10 @@ class GrindingSimulator:
             overcut_depth_mm=depth,
             shape_error=self.shape_error(),
         )
+
+
+def make_simulator(
+    obj: PreparedObject, model: ResistanceModel, rng: np.random.Generator
+) -> GrindingSimulator:
+    """The simulator of a prepared object: its initial cloud ground towards its target."""
+    return GrindingSimulator(obj.initial, obj.target, model, rng)

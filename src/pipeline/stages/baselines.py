@@ -19,32 +19,34 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
-import numpy as np
 import typer
 
+from pipeline.algorithms.comparison import (
+    PAIRED_WITH,
+    PLAN_SEED_OFFSET,
+    episodes_from_table,
+    final_shapes,
+    run_paired,
+    summarize_baselines,
+)
+from pipeline.algorithms.evaluation_config import EvaluateConfig, GeneralizeConfig
+from pipeline.algorithms.mbrl_config import MBRLConfig
 from pipeline.config import as_dict, load_section, read_params
+from pipeline.console import console
+from pipeline.directreg.config import DirectRegConfig
 from pipeline.errors import InputError
-from pipeline.stages.common import TIMING_HELP, console, fail_cleanly, progress, records_time
-from pipeline.stages.directreg_config import DirectRegConfig
-from pipeline.stages.evaluate import EvaluateConfig, mlflow_record, no_record, print_summary, write_outputs
-from pipeline.stages.generalize import GeneralizeConfig
-from pipeline.stages.mbrl import MBRLConfig
-from pipeline.stages.shared import MPCConfig, PreparedObject, load_prepared, make_simulator
+from pipeline.io.evaluation_files import write_outputs
+from pipeline.io.prepared import load_prepared
+from pipeline.objects.prepared import PreparedObject
+from pipeline.planning.mpc_config import MPCConfig
+from pipeline.stages.command import TIMING_HELP, fail_cleanly, records_time
+from pipeline.stages.evaluate import print_summary
+from pipeline.tracking import mlflow_record
 
 if TYPE_CHECKING:
-    import pandas as pd
-
-    from pipeline.algorithms.episode import Episode
     from pipeline.algorithms.policies import Policy
-    from pipeline.sim.resistance import ResistanceModel
-    from pipeline.stages.evaluate import EpisodeRecord
-
-PLAN_SEED_OFFSET = 100
-"""Baseline k's planning generator is ``[seed, r, PLAN_SEED_OFFSET + k]``: apart from every
-evaluation method's ``[seed, r, 1 + index]``."""
-PAIRED_WITH = "Proposed"
 
 
 @dataclass(frozen=True)
@@ -67,20 +69,6 @@ def protocol_for(params: Path, object_name: str) -> Protocol:
     gen = load_section(params, "generalize", GeneralizeConfig)
     seeds = load_section(params, "mbrl", MBRLConfig).seeds
     return Protocol(gen.runs_per_model * len(seeds), gen.steps, gen.seed, gen.alpha, "generalize")
-
-
-def episodes_from_table(table: pd.DataFrame, method: str, initial_error: float) -> list[Episode]:
-    """A method's runs read back from an evaluation's step table (``reports/runs/<obj>.parquet``):
-    each run's steps in order and its shape errors ``[initial, after step 1, ...]``."""
-    from pipeline.algorithms.episode import STEP_COLUMNS, Episode
-
-    rows = table[table["method"] == method]
-    out = []
-    for _, run in rows.groupby("run", sort=True):
-        steps = run.sort_values("t")[[c for c in STEP_COLUMNS if c in run]].reset_index(drop=True)
-        errors = np.concatenate([[initial_error], steps["shape_error"].to_numpy(dtype=np.float64)])
-        out.append(Episode(steps, errors, np.zeros((0, 3))))
-    return out
 
 
 def baseline_policies(
@@ -121,67 +109,6 @@ def baseline_policies(
         data[SAC_METHOD] = sac.data_steps
         sources[SAC_METHOD] = sac.source
     return policies, data, sources
-
-
-def run_baselines(
-    obj: PreparedObject,
-    policies: dict[str, list[Policy]],
-    sim_cfg: ResistanceModel,
-    protocol: Protocol,
-    record: EpisodeRecord = no_record,
-) -> dict[str, list[Episode]]:
-    """Every run of every baseline: run r meets simulator ``[seed, r]``'s noise, as run r of
-    every evaluation method did; each is recorded by ``record(method, r)`` while it runs."""
-    from pipeline.algorithms.episode import run_episode
-
-    episodes: dict[str, list[Episode]] = {m: [] for m in policies}
-    total = sum(len(p) for p in policies.values()) * protocol.steps
-    with progress() as bar:
-        task = bar.add_task(f"baselines {obj.name}", total=total)
-        for k, (method, policy_runs) in enumerate(policies.items()):
-            for r, policy in enumerate(policy_runs):
-                bar.update(task, description=f"baselines {obj.name}: {method} run {r + 1}")
-                sim = make_simulator(obj, sim_cfg, np.random.default_rng([protocol.seed, r]))
-                plan_rng = np.random.default_rng([protocol.seed, r, PLAN_SEED_OFFSET + k])
-                with record(method, r) as log:
-                    log("shape_error", sim.shape_error(), 0)
-
-                    def on_step(t: int, sim: Any = sim, log: Any = log) -> None:
-                        bar.advance(task)
-                        log("shape_error", sim.shape_error(), t)
-
-                    e = run_episode(sim, policy, protocol.steps, plan_rng, on_step)
-                    log("final_shape_error", float(e.errors[-1]), 0)
-                    log("protective_stops", float(e.steps["protective_stop"].sum()), 0)
-                episodes[method].append(e)
-    return episodes
-
-
-def summarize_baselines(
-    episodes: dict[str, list[Episode]],
-    proposed: list[Episode],
-    evaluation: dict[str, Any],
-    data_steps: dict[str, int],
-    overcut_tolerance_mm: float,
-) -> tuple[dict[str, Any], Any, Any]:
-    """The baselines' metrics, curves and step table, paired with Proposed's runs and measured
-    against the evaluation's reference line; Proposed itself is left out of all three."""
-    from pipeline.algorithms.evaluation import summarize
-
-    n = len(proposed)
-    for method, eps in episodes.items():
-        if len(eps) != n or any(len(e.errors) != len(proposed[0].errors) for e in eps):
-            raise ValueError(f"{method}: {len(eps)} runs do not pair with Proposed's {n} runs")
-    metrics, curves, table = summarize(
-        {PAIRED_WITH: proposed, **episodes}, 0.0, data_steps, float(evaluation["reference_line"]),
-        overcut_tolerance_mm=overcut_tolerance_mm, seed=int(evaluation.get("ci_seed", 0)),
-    )  # fmt: skip
-    del metrics[PAIRED_WITH]
-    ours = [c for c in curves.columns if c == PAIRED_WITH or c.startswith(f"{PAIRED_WITH}_")]
-    curves = curves.drop(columns=ours)
-    table = table[table["method"] != PAIRED_WITH].reset_index(drop=True)
-    metrics["paired_with"] = PAIRED_WITH
-    return metrics, curves, table
 
 
 @fail_cleanly
@@ -247,7 +174,10 @@ def command(
         "params": read_params(params).get("mpc"),
     }
     record = mlflow_record("baselines", obj.name, config, protocol.seed)
-    episodes = run_baselines(obj, policies, sim_cfg, protocol, record)
+    episodes = run_paired(
+        obj, policies, sim_cfg, protocol.steps, protocol.seed, lambda k, _: PLAN_SEED_OFFSET + k, record,
+        "baselines",
+    )  # fmt: skip
     tolerance = float(evaluation.get("overcut_tolerance_mm", 0.5))
     metrics, curves, steps = summarize_baselines(episodes, proposed, evaluation, data_steps, tolerance)
     metrics["object"] = obj.name
@@ -258,7 +188,7 @@ def command(
     metrics["elapsed_s"] = round(time.perf_counter() - started, 1)
     name = f"baselines-{obj.name}"
     write_outputs(
-        metrics, curves, steps, episodes,
+        metrics, curves, steps, final_shapes(episodes),
         reports_dir / "metrics" / f"{name}.json", reports_dir / "curves" / f"{name}.csv",
         reports_dir / "runs" / f"{name}.parquet", reports_dir / "shapes" / name,
     )  # fmt: skip

@@ -17,9 +17,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 import typer
 
+from pipeline.console import console
 from pipeline.io.clouds import read_cloud
 from pipeline.io.metadata import read_meta
-from pipeline.stages.common import console, fail_cleanly
+from pipeline.stages.command import fail_cleanly
 
 if TYPE_CHECKING:
     from pipeline.models.csdm import CSDM

@@ -2,41 +2,25 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import typer
 
 from pipeline import tracking
-from pipeline.config import as_dict, check_range, load_section
+from pipeline.algorithms.mbrl_config import CollectConfig
+from pipeline.config import as_dict, load_section
+from pipeline.console import console, progress
 from pipeline.io.atomic import atomic_path
-from pipeline.stages.common import TIMING_HELP, console, fail_cleanly, progress, records_time
-from pipeline.stages.shared import generators, load_prepared, make_simulator
+from pipeline.io.prepared import load_prepared
+from pipeline.seeds import generators
+from pipeline.sim.simulator import make_simulator
+from pipeline.stages.command import TIMING_HELP, fail_cleanly, records_time
 
 if TYPE_CHECKING:
     import pandas as pd
 
     from pipeline.sim.resistance import ResistanceModel
-
-
-@dataclass(frozen=True)
-class CollectConfig:
-    """params.yaml section ``collect``."""
-
-    object: str = "A"
-    """The object MBRL learns on."""
-    n_init: int = 15
-    """N_init: random cutting surfaces."""
-    volume_range_mm: tuple[float, float] = (0.0, 4.0)
-    """Their V_geom range, mm (simulation: [0, 4]; real robot: [0.1, 2.0])."""
-
-    def validate(self) -> None:
-        check_range("collect.n_init", self.n_init, 2, 100_000)
-        lo, hi = self.volume_range_mm
-        check_range("collect.volume_range_mm[0]", lo, 0.0)
-        if hi <= lo:
-            raise ValueError(f"collect.volume_range_mm must be [lo, hi] with lo < hi, got {[lo, hi]}")
 
 
 def run(cfg: CollectConfig, sim_cfg: ResistanceModel, clouds_dir: Path, seed: int) -> pd.DataFrame:

@@ -18,10 +18,11 @@ import typer
 
 from pipeline import tracking
 from pipeline.config import as_dict, load_section
+from pipeline.console import console, progress
+from pipeline.directreg.config import DirectRegConfig, Variant
 from pipeline.errors import InputError
-from pipeline.stages.common import TIMING_HELP, console, fail_cleanly, progress, records_time
-from pipeline.stages.directreg_config import DirectRegConfig, Variant
-from pipeline.stages.shared import load_prepared
+from pipeline.io.prepared import load_prepared
+from pipeline.stages.command import TIMING_HELP, fail_cleanly, records_time
 
 if TYPE_CHECKING:
     from rich.progress import TaskID

@@ -23,10 +23,11 @@ import typer
 
 from pipeline import tracking
 from pipeline.config import as_dict, load_section
+from pipeline.console import console, progress
+from pipeline.directreg.config import DirectRegConfig
 from pipeline.errors import InputError
 from pipeline.io.atomic import atomic_dir, write_json_atomic
-from pipeline.stages.common import TIMING_HELP, console, fail_cleanly, progress, records_time
-from pipeline.stages.directreg_config import DirectRegConfig
+from pipeline.stages.command import TIMING_HELP, fail_cleanly, records_time
 from pipeline.stages.directreg_data import variant_of
 
 

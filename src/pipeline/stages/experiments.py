@@ -34,8 +34,9 @@ from typing import Any
 
 import typer
 
+from pipeline.console import console
 from pipeline.errors import InputError
-from pipeline.stages.common import console, fail_cleanly
+from pipeline.stages.command import fail_cleanly
 
 GROUPS = ("cells", "softer", "statistics")
 """The groups of params.yaml section ``robustness``, in the order they are queued."""

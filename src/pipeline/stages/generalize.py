@@ -9,64 +9,20 @@ keys of ``A.json``, ``<curves-dir>/<object>.csv`` and ``<runs-dir>/<object>.parq
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import typer
 
-from pipeline.config import as_dict, check_range, load_section
-from pipeline.constants import OVERCUT_TOLERANCE_MM
-from pipeline.stages.common import TIMING_HELP, fail_cleanly, records_time
-from pipeline.stages.evaluate import (
-    LEARNED,
-    all_methods,
-    evaluate_object,
-    load_trained,
-    mlflow_record,
-    print_summary,
-    write_outputs,
-)
-from pipeline.stages.mbrl import MBRLConfig
-from pipeline.stages.shared import MPCConfig, load_prepared
-
-
-@dataclass(frozen=True)
-class GeneralizeConfig:
-    """params.yaml section ``generalize``."""
-
-    objects: tuple[str, ...] = ("B", "C")
-    """Objects the CSDM never saw."""
-    alpha: float = 3.0
-    """Which alpha's CSDMs Proposed uses."""
-    steps: int = 40
-    """T."""
-    runs_per_model: int = 2
-    """Runs per seed's final CSDM (paper: 3 seeds x 2 runs = 6)."""
-    reference_margin: float = 0.15
-    """Reference line this fraction above Proposed-GT's mean final error."""
-    seed: int = 2000
-    """Seed of the runs."""
-    methods: tuple[str, ...] = field(default_factory=all_methods)
-    """Methods to compare."""
-    overcut_tolerance_mm: float = OVERCUT_TOLERANCE_MM
-    """An executed plane that goes at most this far into the target is counted as an over-cut
-    but not as ruining the part: it lies within a 3D printer's layer and is sanded away."""
-
-    def validate(self) -> None:
-        from pipeline.algorithms.policies import METHODS
-
-        if not self.objects:
-            raise ValueError("generalize.objects must not be empty")
-        check_range("generalize.overcut_tolerance_mm", self.overcut_tolerance_mm, 0.0, 100.0)
-        check_range("generalize.steps", self.steps, 1, 10_000)
-        check_range("generalize.runs_per_model", self.runs_per_model, 1, 1000)
-        check_range("generalize.reference_margin", self.reference_margin, 0.0, 10.0)
-        bad = [m for m in self.methods if m not in METHODS]
-        if bad or "Proposed-GT" not in self.methods:
-            raise ValueError(
-                f"generalize.methods must include Proposed-GT and name only {list(METHODS)}, "
-                f"got {list(self.methods)}"
-            )
+from pipeline.algorithms.comparison import evaluate_object, final_shapes
+from pipeline.algorithms.evaluation_config import LEARNED, GeneralizeConfig
+from pipeline.algorithms.mbrl_config import MBRLConfig
+from pipeline.config import as_dict, load_section
+from pipeline.io.evaluation_files import write_outputs
+from pipeline.io.prepared import load_prepared
+from pipeline.planning.mpc_config import MPCConfig
+from pipeline.stages.command import TIMING_HELP, fail_cleanly, records_time
+from pipeline.stages.evaluate import print_summary
+from pipeline.tracking import load_trained, mlflow_record
 
 
 @fail_cleanly
@@ -117,7 +73,7 @@ def command(
         )  # fmt: skip
         metrics["elapsed_s"] = round(time.perf_counter() - started, 1)
         write_outputs(
-            metrics, curves, table, episodes,
+            metrics, curves, table, final_shapes(episodes),
             metrics_dir / f"{obj.name}.json", curves_dir / f"{obj.name}.csv",
             runs_dir / f"{obj.name}.parquet", shapes_dir / obj.name,
         )  # fmt: skip

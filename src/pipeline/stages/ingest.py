@@ -23,11 +23,14 @@ import typer
 from rich.progress import TaskID
 
 from pipeline.config import load_section
+from pipeline.console import console, progress
 from pipeline.errors import InputError
 from pipeline.io.atomic import atomic_path, write_json_atomic
 from pipeline.io.bags import read_session
-from pipeline.stages.cell_setup import RecordingConfig, group_sessions, load_object_meshes
-from pipeline.stages.common import TIMING_HELP, console, fail_cleanly, progress, records_time
+from pipeline.io.object_meshes import load_object_meshes
+from pipeline.io.sessions import group_sessions
+from pipeline.perception.recording_config import RecordingConfig
+from pipeline.stages.command import TIMING_HELP, fail_cleanly, records_time
 
 if TYPE_CHECKING:
     import pandas as pd

@@ -11,55 +11,29 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import typer
 
 from pipeline import tracking
-from pipeline.config import as_dict, check_range, load_section
+from pipeline.algorithms.mbrl_config import CollectConfig, MBRLConfig
+from pipeline.config import as_dict, load_section
+from pipeline.console import console, progress
 from pipeline.errors import InputError
 from pipeline.io.atomic import atomic_dir, write_json_atomic
-from pipeline.stages.collect import CollectConfig
-from pipeline.stages.common import TIMING_HELP, console, fail_cleanly, progress, records_time
-from pipeline.stages.shared import (
-    CSDMConfig,
-    MPCConfig,
-    generators,
-    load_prepared,
-    make_mpc,
-    make_simulator,
-    registry_alias,
-    run_tag,
-)
+from pipeline.io.prepared import load_prepared
+from pipeline.models.csdm_config import CSDMConfig
+from pipeline.planning.mpc_config import MPCConfig, make_mpc
+from pipeline.run_names import registry_alias, run_tag
+from pipeline.seeds import generators
+from pipeline.sim.simulator import make_simulator
+from pipeline.stages.command import TIMING_HELP, fail_cleanly, records_time
 
 if TYPE_CHECKING:
     import pandas as pd
 
     from pipeline.algorithms.mbrl import EpisodeOutcome
-
-
-@dataclass(frozen=True)
-class MBRLConfig:
-    """params.yaml section ``mbrl``."""
-
-    seeds: tuple[int, ...] = (0, 1, 2)
-    """Initial data sets (one ``collect`` output each)."""
-    alphas: tuple[float, ...] = (3.0,)
-    """Variance scales alpha to learn with (paper, simulation: 3.0)."""
-    n_episodes: int = 12
-    """N_episode."""
-    steps: int = 40
-    """T: steps per episode."""
-
-    def validate(self) -> None:
-        if not self.seeds or not self.alphas:
-            raise ValueError("mbrl.seeds and mbrl.alphas must not be empty")
-        for a in self.alphas:
-            check_range("mbrl.alphas[]", a, 0.0)
-        check_range("mbrl.n_episodes", self.n_episodes, 1, 10_000)
-        check_range("mbrl.steps", self.steps, 1, 10_000)
 
 
 def read_data(path: Path) -> pd.DataFrame:

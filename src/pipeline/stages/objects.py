@@ -16,9 +16,10 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
+from pipeline.console import console
 from pipeline.errors import InputError
 from pipeline.io.atomic import atomic_path
-from pipeline.stages.common import console, fail_cleanly
+from pipeline.stages.command import fail_cleanly
 
 if TYPE_CHECKING:
     import trimesh

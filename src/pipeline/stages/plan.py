@@ -19,9 +19,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 import typer
 
+from pipeline.algorithms.cell_setup import CellSetup
+from pipeline.console import console
 from pipeline.errors import InputError
-from pipeline.stages.cell_setup import CellSetup, RecordingConfig
-from pipeline.stages.common import console, fail_cleanly
+from pipeline.perception.recording_config import RecordingConfig
+from pipeline.stages.command import fail_cleanly
 from pipeline.types import FloatArray
 
 if TYPE_CHECKING:

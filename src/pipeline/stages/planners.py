@@ -28,8 +28,11 @@ import numpy as np
 import typer
 
 from pipeline.config import as_dict, check_range, load_section
-from pipeline.stages.common import TIMING_HELP, console, fail_cleanly, progress, records_time
-from pipeline.stages.shared import MPCConfig, PreparedObject, load_prepared
+from pipeline.console import console, progress
+from pipeline.io.prepared import load_prepared
+from pipeline.objects.prepared import PreparedObject
+from pipeline.planning.mpc_config import MPCConfig
+from pipeline.stages.command import TIMING_HELP, fail_cleanly, records_time
 
 if TYPE_CHECKING:
     from pipeline.algorithms.policies import Decision, Policy
@@ -159,7 +162,8 @@ def compare_planners(
     from pipeline.algorithms.episode import run_episode
     from pipeline.algorithms.policies import MPCPolicy
     from pipeline.models.deviation import TrueDeviation
-    from pipeline.stages.shared import make_evaluator, make_mpc, make_simulator
+    from pipeline.planning.mpc_config import make_evaluator, make_mpc
+    from pipeline.sim.simulator import make_simulator
 
     evaluator = make_evaluator(mpc_cfg, obj)
     deviation = TrueDeviation(sim_cfg)

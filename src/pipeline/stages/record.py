@@ -18,12 +18,13 @@ from typing import TYPE_CHECKING
 import numpy as np
 import typer
 
+from pipeline.algorithms.cell_setup import CellSetup
 from pipeline.config import as_dict, load_section
+from pipeline.console import console, progress
 from pipeline.errors import InputError
 from pipeline.io.atomic import write_json_atomic
 from pipeline.io.bags import write_session
-from pipeline.stages.cell_setup import CellSetup
-from pipeline.stages.common import TIMING_HELP, console, fail_cleanly, progress, records_time
+from pipeline.stages.command import TIMING_HELP, fail_cleanly, records_time
 
 if TYPE_CHECKING:
     from pipeline.algorithms.next_cut import Observation
@@ -59,8 +60,8 @@ def command(
     from pipeline.algorithms.policies import MPCPolicy, Policy
     from pipeline.models.deviation import ZeroDeviation
     from pipeline.perception.registration import ReferenceSurface
+    from pipeline.seeds import generators
     from pipeline.sim.robot_cell import RobotCell, RobotCellModel
-    from pipeline.stages.shared import generators
 
     if method not in METHODS:
         raise InputError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")

@@ -20,9 +20,10 @@ from typing import Annotated, Any
 
 import typer
 
+from pipeline.console import console
 from pipeline.errors import InputError
 from pipeline.io.clouds import read_cloud
-from pipeline.stages.common import console, fail_cleanly
+from pipeline.stages.command import fail_cleanly
 from pipeline.types import Cloud
 
 

@@ -31,7 +31,8 @@ from typing import Any
 
 import typer
 
-from pipeline.stages.common import console, fail_cleanly
+from pipeline.console import console
+from pipeline.stages.command import fail_cleanly
 
 
 def __getattr__(name: str) -> Any:

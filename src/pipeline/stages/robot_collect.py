@@ -15,10 +15,12 @@ from pathlib import Path
 import typer
 
 from pipeline import tracking
+from pipeline.algorithms.cell_setup import make_lab
+from pipeline.algorithms.robot_config import RobotConfig
 from pipeline.config import as_dict, load_section
+from pipeline.console import console, progress
 from pipeline.io.atomic import atomic_path
-from pipeline.stages.common import TIMING_HELP, console, fail_cleanly, progress, records_time
-from pipeline.stages.robot_config import RobotConfig, make_lab
+from pipeline.stages.command import TIMING_HELP, fail_cleanly, records_time
 
 
 @fail_cleanly

@@ -24,13 +24,16 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import typer
 
+from pipeline.algorithms.cell_setup import make_lab
+from pipeline.algorithms.robot_config import INPUT_SET_OF, RobotConfig
 from pipeline.config import as_dict, load_section
+from pipeline.console import console, progress
 from pipeline.constants import OVERCUT_TOLERANCE_MM
 from pipeline.errors import InputError
 from pipeline.io.atomic import atomic_path, write_json_atomic
 from pipeline.io.clouds import write_cloud
-from pipeline.stages.common import TIMING_HELP, console, fail_cleanly, progress, records_time
-from pipeline.stages.robot_config import INPUT_SET_OF, RobotConfig, make_lab, robot_tag
+from pipeline.run_names import robot_tag
+from pipeline.stages.command import TIMING_HELP, fail_cleanly, records_time
 
 if TYPE_CHECKING:
     from pipeline.models.csdm import CSDM

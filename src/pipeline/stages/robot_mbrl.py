@@ -17,12 +17,15 @@ from pathlib import Path
 import typer
 
 from pipeline import tracking
+from pipeline.algorithms.cell_setup import make_lab
+from pipeline.algorithms.robot_config import RobotConfig
 from pipeline.config import as_dict, load_section
+from pipeline.console import console, progress
 from pipeline.errors import InputError
 from pipeline.io.atomic import atomic_dir, write_json_atomic
-from pipeline.stages.common import TIMING_HELP, console, fail_cleanly, progress, records_time
-from pipeline.stages.robot_config import RobotConfig, make_lab, robot_tag
-from pipeline.stages.shared import CSDMConfig
+from pipeline.models.csdm_config import CSDMConfig
+from pipeline.run_names import robot_tag
+from pipeline.stages.command import TIMING_HELP, fail_cleanly, records_time
 from pipeline.stages.train import read_step_tables
 
 

@@ -19,11 +19,12 @@ import typer
 
 from pipeline import tracking
 from pipeline.config import as_dict, load_section
+from pipeline.console import console, progress
 from pipeline.errors import InputError
 from pipeline.io.atomic import atomic_dir
+from pipeline.io.prepared import load_prepared
 from pipeline.sac.config import SACConfig
-from pipeline.stages.common import TIMING_HELP, console, fail_cleanly, progress, records_time
-from pipeline.stages.shared import load_prepared
+from pipeline.stages.command import TIMING_HELP, fail_cleanly, records_time
 
 
 @fail_cleanly

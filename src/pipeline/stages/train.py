@@ -17,9 +17,10 @@ import typer
 
 from pipeline import tracking
 from pipeline.config import as_dict, load_section
+from pipeline.console import console
 from pipeline.errors import InputError
-from pipeline.stages.common import TIMING_HELP, console, fail_cleanly, records_time
-from pipeline.stages.shared import CSDMConfig
+from pipeline.models.csdm_config import CSDMConfig
+from pipeline.stages.command import TIMING_HELP, fail_cleanly, records_time
 
 if TYPE_CHECKING:
     import pandas as pd

@@ -11,20 +11,8 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import typer
-from rich.console import Console
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
 
 from pipeline.errors import InputError
-
-console = Console(stderr=True, highlight=False)
-"""Progress and status go to stderr, so stdout stays clean for JSON (``grind bench``)."""
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -41,19 +29,6 @@ def fail_cleanly(fn: F) -> F:
             raise typer.Exit(code=2) from None
 
     return wrapper  # type: ignore[return-value]
-
-
-def progress() -> Progress:
-    """A rich progress bar with counts and times, drawn on stderr."""
-    return Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        console=console,
-        transient=False,
-    )
 
 
 @contextlib.contextmanager

@@ -1,32 +1,21 @@
-"""Configs and builders the method stages share (collect, mbrl, evaluate, generalize).
+"""params.yaml section ``mpc`` and the MPC built from it for one object.
 
-Each params section is a frozen dataclass with a docstring per field; the builders turn a
-config plus prepared data into runtime objects (simulator, MPC), in the CLI layer only.
-
-The configs are imported by every method stage to build its ``--help``: the builders import
-what they build (scikit-learn, torch, numba, SciPy) inside, when a command runs.
+The config is imported by every method stage to build its ``--help``: the builders import what
+they build (numba, torch, SciPy) inside, when a command runs.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
 from pipeline.config import check_range
-from pipeline.errors import InputError
-from pipeline.io.clouds import read_cloud
-from pipeline.io.metadata import read_meta
-from pipeline.types import Cloud, FloatArray
 
 if TYPE_CHECKING:
+    from pipeline.objects.prepared import PreparedObject
     from pipeline.planning.mpc import MPC
     from pipeline.planning.optimizers import Optimizer
     from pipeline.planning.rollout import RolloutEvaluator
-    from pipeline.sim.resistance import ResistanceModel
-    from pipeline.sim.simulator import GrindingSimulator
 
 
 @dataclass(frozen=True)
@@ -117,81 +106,6 @@ class MPCConfig:
         check_range("mpc.mppi_noise_std_frac", self.mppi_noise_std_frac, 1e-6, 10.0)
 
 
-def _default_stop_c() -> float:
-    """:data:`pipeline.models.stop.DEFAULT_C`, read when a config is built (that module imports
-    scikit-learn, which ``--help`` must not)."""
-    from pipeline.models.stop import DEFAULT_C
-
-    return DEFAULT_C
-
-
-@dataclass(frozen=True)
-class CSDMConfig:
-    """params.yaml section ``csdm``."""
-
-    inputs: tuple[str, ...] = ("V_geom", "roll")
-    """Input columns: simulation ``[V_geom, roll]``; real robot ``[V_geom, w, h, d, roll, pitch]``."""
-    n_restarts: int = 1
-    """Restarts of the GP marginal-likelihood optimiser per fit."""
-    stop_c: float = field(default_factory=_default_stop_c)
-    """Inverse L2 strength of the logistic protective-stop model (larger: a sharper boundary
-    from fewer stops)."""
-
-    def validate(self) -> None:
-        from pipeline.models.csdm import INPUT_COLUMNS
-
-        bad = [name for name in self.inputs if name not in INPUT_COLUMNS]
-        if bad or not self.inputs:
-            raise ValueError(
-                f"csdm.inputs must name columns of {list(INPUT_COLUMNS)}, got {list(self.inputs)}"
-            )
-        check_range("csdm.n_restarts", self.n_restarts, 0, 50)
-        check_range("csdm.stop_c", self.stop_c, 1e-6, 1e6)
-
-
-@dataclass(frozen=True)
-class PreparedObject:
-    """An object's clouds and action bounds, as ``grind prepare`` wrote them."""
-
-    name: str
-    initial: Cloud
-    target: Cloud
-    lower: FloatArray
-    upper: FloatArray
-    meta: dict[str, Any]
-
-    @property
-    def initial_error(self) -> float:
-        """``d_CD(initial, target)``, mm^2."""
-        from pipeline.geometry import chamfer
-
-        return float(chamfer(self.initial, self.target))
-
-
-def load_prepared(clouds_dir: Path, name: str) -> PreparedObject:
-    """Read ``<clouds_dir>/<name>/{initial.ply, target.ply, meta.json}``."""
-    folder = Path(clouds_dir) / name
-    meta = read_meta(folder / "meta.json")
-    try:
-        lower = np.asarray(meta["action_bounds"]["lower"], dtype=np.float64)
-        upper = np.asarray(meta["action_bounds"]["upper"], dtype=np.float64)
-    except (KeyError, TypeError, ValueError):
-        raise InputError("no valid action_bounds (re-run `grind prepare`)", folder / "meta.json") from None
-    if lower.shape != (3,) or upper.shape != (3,) or not np.all(lower < upper):
-        raise InputError("action_bounds must be two lists of 3 with lower < upper", folder / "meta.json")
-    initial = read_cloud(folder / "initial.ply")
-    target = read_cloud(folder / "target.ply")
-    return PreparedObject(name, initial, target, lower, upper, meta)
-
-
-def make_simulator(
-    obj: PreparedObject, model: ResistanceModel, rng: np.random.Generator
-) -> GrindingSimulator:
-    from pipeline.sim.simulator import GrindingSimulator
-
-    return GrindingSimulator(obj.initial, obj.target, model, rng)
-
-
 def make_evaluator(cfg: MPCConfig, obj: PreparedObject) -> RolloutEvaluator:
     """The cost of the MPC for an object's target."""
     from pipeline.planning.rollout import RolloutEvaluator
@@ -256,18 +170,3 @@ def make_mpc(
         ev, make_optimizer_from(cfg, paper), obj.lower, obj.upper, cfg.horizon, alpha, cfg.beta,
         reference_error, **planner_options(cfg, paper, sampling=sampling),
     )  # fmt: skip
-
-
-def generators(seed: int | tuple[int, ...] | list[int], n: int) -> list[np.random.Generator]:
-    """``n`` independent generators from one seed (numpy's SeedSequence.spawn)."""
-    return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(n)]
-
-
-def run_tag(seed: int, alpha: float) -> str:
-    """``seed0-alpha3.0``: the folder name of one (seed, alpha) pair, as dvc.yaml writes it."""
-    return f"seed{seed}-alpha{float(alpha)}"
-
-
-def registry_alias(seed: int, alpha: float) -> str:
-    """``seed0-alpha3p0``: :func:`run_tag` as an MLflow alias (letters, digits, ``_``, ``-``)."""
-    return run_tag(seed, alpha).replace(".", "p")

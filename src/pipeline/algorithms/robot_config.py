@@ -3,16 +3,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import TYPE_CHECKING
 
-from pipeline.config import check_range, load_section
+from pipeline.config import check_range
 from pipeline.constants import OVERCUT_TOLERANCE_MM
 
 if TYPE_CHECKING:
-    from pipeline.algorithms.cell_lab import CellLab
-    from pipeline.planning.mpc import MPC
-    from pipeline.stages.cell_setup import CellSetup
+    pass
 
 ROBOT_METHODS = ("Random", "Geometric", "Proposed", "Proposed-2in")
 """Methods of the robot evaluation (the paper's section VII, and ``Proposed-2in``, ours)."""
@@ -85,32 +82,3 @@ class RobotConfig:
             raise ValueError(f"robot.methods must include Proposed and name only {list(ROBOT_METHODS)}")
         if not self.objects or self.objects[0] != self.object:
             raise ValueError(f"robot.objects must start with the training object {self.object!r}")
-
-
-def robot_tag(inputs: str, seed: int) -> str:
-    """``6in-seed0``: the folder name of one (input set, seed) of robot MBRL."""
-    return f"{inputs}-seed{seed}"
-
-
-def make_lab(params: Path, clouds_dir: Path, name: str, fmt: str) -> tuple[CellLab, MPC, CellSetup]:
-    """The cell lab of object ``name`` (params ``recording``, ``cell_planning``, ``scanner``,
-    ``robot_cell``, ``mpc``), its MPC and its setup."""
-    from pipeline.algorithms.cell_lab import CellLab
-    from pipeline.perception.registration import ReferenceSurface
-    from pipeline.sim.robot_cell import RobotCellModel
-    from pipeline.stages.cell_setup import CellSetup
-
-    setup = CellSetup.load(params, clouds_dir, name)
-    mpc, targets = setup.planner()
-    lab = CellLab(
-        setup.meshes.initial,
-        setup.meshes.target,
-        load_section(params, "robot_cell", RobotCellModel),
-        setup.scanner,
-        targets,
-        ReferenceSurface(setup.meshes.initial),
-        setup.recording.settings,
-        setup.recording.topics,
-        fmt,
-    )
-    return lab, mpc, setup
