@@ -227,7 +227,7 @@ cell_planning:
   finish_improvement_mm2: 0.002        # finished when no plane lowers the shape error by more
   stop_cost: survival         # survival: the expected cost weighed over the horizon by P(no stop yet), stop_price per stop;
                               # expected: the simulation's step-level form (on the robot cell it got Proposed stuck on
-                              # stops); constant: + stop_penalty x P(stop) per step (src/pipeline/stages/cell_cost.py)
+                              # stops); constant: + stop_penalty x P(stop) per step (src/pipeline/planning/cell_cost.py)
   stop_penalty: 1000.0        # constant only
   stop_price: 10.0            # expected and survival: safety price of one stop on a cell, mm^2 (about half A's visible initial error)
 

@@ -216,9 +216,7 @@ def closure(start: Iterable[str], graph: Mapping[str, set[str]]) -> set[str]:
 def uncovered(files: Iterable[Path], deps: Iterable[str]) -> list[str]:
     """The files no dependency names, itself or by a folder above it."""
     roots = [ROOT / d for d in deps]
-    return sorted(
-        str(f.relative_to(ROOT)) for f in files if not any(f == r or r in f.parents for r in roots)
-    )
+    return sorted(str(f.relative_to(ROOT)) for f in files if not any(f == r or r in f.parents for r in roots))
 
 
 def test_dvc_yaml_lists_every_module_a_stage_imports() -> None:

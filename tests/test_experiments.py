@@ -20,21 +20,14 @@ from typer.testing import CliRunner
 
 from pipeline.cli import app
 from pipeline.errors import InputError
+from pipeline.io.dvc_experiments import collect_experiments, details_of, parse_exp_show, run_dvc
+from pipeline.io.robustness_config import RobustnessConfig, load_config, queue_commands
 from pipeline.report.experiments import (
     experiments_table,
     first_episode_table,
     orderings,
     robustness_table,
     runs30_table,
-)
-from pipeline.stages.experiments import (
-    RobustnessConfig,
-    collect_experiments,
-    details_of,
-    load_config,
-    parse_exp_show,
-    queue_commands,
-    run_dvc,
 )
 
 DATA = Path(__file__).resolve().parent / "data"

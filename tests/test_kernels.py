@@ -9,8 +9,8 @@ import pytest
 from scipy.spatial import cKDTree
 
 from pipeline.geometry import kernels
-from pipeline.geometry.kernels.common import claim_chunk
 from pipeline.geometry.kernels.lists import _f32_below
+from pipeline.geometry.kernels.primitives import claim_chunk
 from pipeline.models.deviation import TrueDeviation, ZeroDeviation
 from pipeline.planning import rollout
 from pipeline.planning.optimizers import uniform_sequences

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from pipeline.algorithms.planner_comparison import PlannersConfig, result_key, summarize_finals
 from pipeline.cli import app
 from pipeline.planning.optimizers import (
     ICEM,
@@ -24,7 +25,6 @@ from pipeline.planning.optimizers import (
     powerlaw_noise,
 )
 from pipeline.report.planners import planners_figure, planners_findings, planners_table
-from pipeline.stages.planners import PlannersConfig, result_key, summarize_finals
 
 ROOT = Path(__file__).resolve().parents[1]
 LO = np.array([-25.0, -25.0, 0.0])
@@ -473,10 +473,10 @@ def test_planners_stage_rejects_a_zero_budget_in_one_line(tiny: Path) -> None:
 
 def test_compare_planners_is_deterministic(tiny: Path) -> None:
     """The core twice with the same seed: the same final errors, every planner and K."""
+    from pipeline.algorithms.planner_comparison import compare_planners
     from pipeline.io.prepared import load_prepared
     from pipeline.planning.mpc_config import MPCConfig
     from pipeline.sim.resistance import ResistanceModel
-    from pipeline.stages.planners import compare_planners
 
     obj = load_prepared(tiny / "data/clouds", "A")
     cfg = PlannersConfig(budgets=(8,), planners=("random_shooting", "icem", "mppi"), runs=2, steps=2)

@@ -13,7 +13,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from pipeline.report.build import Environment
+from pipeline.report.inputs import Environment
 
 VERSION_PACKAGES = (
     "csa-mbrl-grinding", "numpy", "scipy", "torch", "numba", "scikit-learn", "open3d-cpu", "trimesh",

@@ -43,15 +43,20 @@ force uses, so the per-point values are identical and only summation order diffe
 holds in exact arithmetic with a margin (:data:`REL_MARGIN`, ``tol``) far larger than float64
 round-off, so the skip cannot change a computed minimum; each bound is proved where it is used.
 
-Modules: :mod:`.common` (compile options, margins, the index and buffer types), :mod:`.grid`
+Modules: :mod:`.primitives` (compile options, margins, the index and buffer types), :mod:`.grid`
 (uniform grids, the ring search), :mod:`.lists` (the certified lists), :mod:`.moved` (one
 plane's helpers: block support, the grid of moved points, removal features),
-:mod:`.rollout` (the per-step kernels) and :mod:`.index` (building the indexes).
+:mod:`.rollout` (the per-step kernel), :mod:`.scratch` (its threads' scratch arrays),
+:mod:`.features` (the state's features of the first planes) and :mod:`.index` (building the indexes).
 """
 
 from __future__ import annotations
 
-from pipeline.geometry.kernels.common import (
+from pipeline.geometry.kernels.features import state_features
+from pipeline.geometry.kernels.grid import build_grid, nearest, nearest_all, nearest_lifted
+from pipeline.geometry.kernels.index import build_state_index, build_target_index
+from pipeline.geometry.kernels.lists import build_cell_lists, nearest_target_all
+from pipeline.geometry.kernels.primitives import (
     ABS_MARGIN,
     REL_MARGIN,
     RolloutBuffers,
@@ -61,10 +66,7 @@ from pipeline.geometry.kernels.common import (
     tolerance,
     workers,
 )
-from pipeline.geometry.kernels.grid import build_grid, nearest, nearest_all, nearest_lifted
-from pipeline.geometry.kernels.index import build_state_index, build_target_index
-from pipeline.geometry.kernels.lists import build_cell_lists, nearest_target_all
-from pipeline.geometry.kernels.rollout import rollout_step, state_features
+from pipeline.geometry.kernels.rollout import rollout_step
 
 __all__ = [
     "ABS_MARGIN",

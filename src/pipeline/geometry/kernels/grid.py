@@ -7,7 +7,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from pipeline.geometry.kernels.common import JIT, REL_MARGIN
+from pipeline.geometry.kernels.primitives import JIT, REL_MARGIN
 from pipeline.types import FloatArray, IntArray
 
 

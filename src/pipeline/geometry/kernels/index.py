@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.geometry.kernels.common import StateIndex, TargetIndex, tolerance
 from pipeline.geometry.kernels.grid import build_grid, nearest_all
 from pipeline.geometry.kernels.lists import build_cell_lists, nearest_target_all
+from pipeline.geometry.kernels.primitives import StateIndex, TargetIndex, tolerance
 from pipeline.types import FloatArray, IntArray
 
 

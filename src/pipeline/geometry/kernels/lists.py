@@ -8,8 +8,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from pipeline.geometry.kernels.common import JIT, REL_MARGIN, TargetIndex
 from pipeline.geometry.kernels.grid import axis_gap, cell_coord, nearest
+from pipeline.geometry.kernels.primitives import JIT, REL_MARGIN, TargetIndex
 from pipeline.types import FloatArray, IntArray
 
 

@@ -7,8 +7,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from pipeline.geometry.kernels.common import JIT, NO_RC, REL_MARGIN
 from pipeline.geometry.kernels.grid import axis_gap, cell_coord
+from pipeline.geometry.kernels.primitives import JIT, NO_RC, REL_MARGIN
 from pipeline.types import FloatArray, IntArray
 
 #

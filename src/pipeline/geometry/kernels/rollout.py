@@ -1,15 +1,23 @@
-"""One rollout step for all K candidates (:func:`rollout_step`) and the features of the
-first commanded planes (:func:`state_features`), threads claiming chunks of candidates.
+"""One rollout step for all K candidates (:func:`rollout_step`), threads claiming chunks of
+candidates, each in its own scratch (:mod:`.scratch`). The features of the first commanded
+planes (:func:`~pipeline.geometry.kernels.features.state_features`) are :mod:`.features`.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import numba as nb
 import numpy as np
 
-from pipeline.geometry.kernels.common import (
+from pipeline.geometry.kernels.grid import fill_grid, nearest, nearest_lifted
+from pipeline.geometry.kernels.lists import nearest_listed
+from pipeline.geometry.kernels.moved import (
+    box_support,
+    cloud_support,
+    features_of,
+    grid_moved,
+    nearest_moved,
+)
+from pipeline.geometry.kernels.primitives import (
     CHUNK,
     JIT,
     NO_RC,
@@ -19,78 +27,8 @@ from pipeline.geometry.kernels.common import (
     TargetIndex,
     claim_chunk,
 )
-from pipeline.geometry.kernels.grid import fill_grid, nearest, nearest_lifted
-from pipeline.geometry.kernels.lists import nearest_listed
-from pipeline.geometry.kernels.moved import (
-    MOVED_DIMS,
-    box_support,
-    cloud_support,
-    features_of,
-    grid_moved,
-    nearest_moved,
-)
-from pipeline.types import BoolArray, FloatArray, IntArray
-
-
-class _Scratch(NamedTuple):
-    """One thread's working arrays for :func:`_rollout_worker`; between candidates they hold
-    the state's values (every change is undone)."""
-
-    slot: IntArray
-    """``(D,)`` row of each cloud point in the candidate's moved arrays, -1 if never moved."""
-    moved_now: BoolArray
-    """``(D,)`` moved by the current plane."""
-    moved_rows: IntArray
-    """``(D,)`` the rows moved by the current plane, first ``nm``."""
-    moved_cell: IntArray
-    """``(D,)`` buffers of the grid of the points moved now (:func:`grid_moved`)."""
-    moved_start: IntArray
-    """``(MOVED_DIMS^2 + 1,)``."""
-    moved_order: IntArray
-    """``(D,)``."""
-    from_d: FloatArray
-    """``(Dt,)`` the candidate's target-to-cloud squared distances."""
-    from_i: IntArray
-    """``(Dt,)`` and nearest cloud points."""
-    changed_slot: IntArray
-    """``(Dt,)`` row of each target point in the candidate's changed arrays, -1 if unchanged."""
-    bmax: FloatArray
-    """``(Bt,)`` an upper bound of ``from_d`` over each target block."""
-    pending: IntArray
-    """``(Dt,)`` target points left for the full search."""
-    pending_guess: IntArray
-    """``(Dt,)`` a near cloud point for each."""
-    cloud: FloatArray
-    """``(D, 3)`` the whole cut cloud, assembled only for the full search."""
-    grid_cell: IntArray
-    """``(D,)`` buffers of its ring-search grid."""
-    grid_start: IntArray
-    """``(G + 1,)``."""
-    grid_order: IntArray
-    """``(D,)``."""
-
-
-@nb.njit(**JIT)
-def _new_scratch(tg: TargetIndex, st: StateIndex) -> _Scratch:
-    d_count, t_count = st.points.shape[0], tg.points.shape[0]
-    return _Scratch(
-        np.full(d_count, -1, dtype=np.int64),
-        np.zeros(d_count, dtype=np.bool_),
-        np.empty(d_count, dtype=np.int64),
-        np.empty(d_count, dtype=np.int64),
-        np.empty(MOVED_DIMS * MOVED_DIMS + 1, dtype=np.int64),
-        np.empty(d_count, dtype=np.int64),
-        st.from_target.copy(),
-        st.from_index.copy(),
-        np.full(t_count, -1, dtype=np.int64),
-        st.from_block_max.copy(),
-        np.empty(t_count, dtype=np.int64),
-        np.empty(t_count, dtype=np.int64),
-        st.points.copy(),
-        np.empty(d_count, dtype=np.int64),
-        np.empty(tg.dims[0] * tg.dims[1] * tg.dims[2] + 1, dtype=np.int64),
-        np.empty(d_count, dtype=np.int64),
-    )
+from pipeline.geometry.kernels.scratch import _new_scratch, _Scratch
+from pipeline.types import FloatArray, IntArray
 
 
 @nb.njit(**NO_RC)
@@ -443,40 +381,3 @@ def rollout_step(
             sc,
         )
     return chamfer, overcut, features, next_z
-
-
-@nb.njit(**NO_RC)
-def _features_worker(
-    next_chunk: IntArray,
-    st: StateIndex,
-    frames: FloatArray,
-    offsets: FloatArray,
-    tol: float,
-    out: FloatArray,
-    slot: IntArray,
-    none: FloatArray,
-) -> None:
-    """Chunks of :func:`state_features`; ``slot`` is all -1 and ``none`` empty (0, 3)."""
-    s_pts, s_start, s_lo, s_hi = st.points, st.block_start, st.block_lo, st.block_hi
-    k_count = frames.shape[0]
-    n_chunks = (k_count + CHUNK - 1) // CHUNK
-    while True:
-        c = claim_chunk(next_chunk)
-        if c >= n_chunks:
-            break
-        for k in range(c * CHUNK, min((c + 1) * CHUNK, k_count)):
-            features_of(frames[k], offsets[k], tol, s_pts, slot, none, 0, s_start, s_lo, s_hi, out[k])
-
-
-@nb.njit(parallel=True, **JIT)
-def state_features(
-    st: StateIndex, frames: FloatArray, offsets: FloatArray, tol: float, workers: int
-) -> FloatArray:
-    """Removal features ``(K, 4)`` of K planes (``frames (K, 3, 3)``, ``offsets (K,)``) on the
-    state, on ``workers`` threads (:func:`workers`)."""
-    out = np.zeros((frames.shape[0], 4))
-    next_chunk = np.zeros(1, dtype=np.int64)
-    for _ in nb.prange(workers):
-        slot = np.full(st.points.shape[0], -1, dtype=np.int64)
-        _features_worker(next_chunk, st, frames, offsets, tol, out, slot, np.empty((0, 3)))
-    return out

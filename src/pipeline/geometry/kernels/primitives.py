@@ -1,4 +1,4 @@
-"""Shared pieces of the compiled kernels: compile options, round-off margins, the
+"""The compiled kernels' primitives: compile options, round-off margins, the
 thread work counter, and the index and buffer types the kernels pass around.
 
 See :mod:`pipeline.geometry.kernels` for how the pieces fit together.
