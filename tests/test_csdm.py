@@ -3,14 +3,16 @@ determinism for a seed, and its round trips through MLflow's model format and re
 
 from __future__ import annotations
 
+import logging
 import warnings
 
 import mlflow
 import numpy as np
 import pytest
+from sklearn.exceptions import ConvergenceWarning
 
 from pipeline import tracking
-from pipeline.models.csdm import CSDM, INPUT_COLUMNS, model_inputs
+from pipeline.models.csdm import CSDM, INPUT_COLUMNS, bounds_summary, make_gp, model_inputs
 from pipeline.models.deviation import DeviationModel
 from pipeline.models.stop import StopModel
 
@@ -40,9 +42,7 @@ STOP_V = 3.0
 def _fit(seed: int = 1, n: int = N_TRAIN, n_restarts: int = 1) -> CSDM:
     x, y = _training_data(n)
     stop = StopModel.fit(x, x[:, 0] > STOP_V, INPUTS, c=10.0)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # sklearn's ConvergenceWarning at a hyperparameter bound
-        return CSDM(INPUTS, n_restarts=n_restarts, stop=stop).fit(x, y, np.random.default_rng(seed))
+    return CSDM(INPUTS, n_restarts=n_restarts, stop=stop).fit(x, y, np.random.default_rng(seed))
 
 
 @pytest.fixture(scope="module")
@@ -182,9 +182,7 @@ def test_one_gp_per_output_and_variance_averaged():
     rng = np.random.default_rng(4)
     x = _samples(rng, 30)
     y = np.c_[law(x[:, 0], x[:, 1]), np.cos(x[:, 1] / 10.0)]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        model = CSDM(INPUTS, n_restarts=0).fit(x, y, np.random.default_rng(0))
+    model = CSDM(INPUTS, n_restarts=0).fit(x, y, np.random.default_rng(0))
     assert len(model.gps) == 2
     q = _samples(rng, 5)
     mean_x, var_x = model.predict_x(q, noise=False)
@@ -195,6 +193,48 @@ def test_one_gp_per_output_and_variance_averaged():
     np.testing.assert_array_equal(mean, mean_x[:, 0])
     np.testing.assert_allclose(var, var_x.mean(axis=1), rtol=1e-15)
     assert set(model.describe()) == {"kernel_0", "kernel_1"}
+
+
+def test_a_fit_at_a_bound_logs_one_line_naming_the_input_and_warns_nothing(caplog):
+    """Data that ignore roll drive roll's length scale to the upper bound (and the noise to its
+    lower one, the data being noise-free): the fit logs one line naming them, no warning
+    escapes, and the fitted kernel is the one a bare scikit-learn fit with the same seed finds."""
+    rng = np.random.default_rng(7)
+    x = _samples(rng, 40)
+    y = 0.5 * x[:, 0] * (1.0 + 0.1 * x[:, 0])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with caplog.at_level(logging.WARNING, logger="pipeline.models.csdm"):
+            model = CSDM(INPUTS, n_restarts=1).fit(x, y, np.random.default_rng(0))
+    assert [str(w.message) for w in caught] == []
+    lines = [r.getMessage() for r in caplog.records if r.name == "pipeline.models.csdm"]
+    assert len(lines) == 1
+    assert lines[0].startswith("CSDM fit, output 0 of 1, 40 samples: hyperparameters at a bound: ")
+    assert "length scale of roll at its upper bound 1000" in lines[0]
+    assert "noise level at its lower bound 1e-08" in lines[0]
+    assert "length scale of V_geom" not in lines[0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        bare = make_gp(2, 1, int(np.random.default_rng(0).integers(2**31 - 1))).fit(x, y)
+    np.testing.assert_array_equal(model.gps[0][-1].kernel_.theta, bare[-1].kernel_.theta)
+
+
+def test_bounds_summary_names_each_hyperparameter_and_counts_the_rest():
+    upper = (
+        "The optimal value found for dimension 1 of parameter k1__k2__length_scale is close to the "
+        "specified upper bound 1000.0. Increasing the bound and calling fit again may find a better value."
+    )
+    lower = upper.replace("dimension 1", "dimension 0").replace("upper bound 1000.0", "lower bound 0.01")
+    noise = upper.replace(
+        "dimension 1 of parameter k1__k2__length_scale", "dimension 0 of parameter k2__noise_level"
+    )
+    lbfgs = "lbfgs failed to converge after 16 iteration(s) (status=2):\nABNORMAL: \n"
+    assert bounds_summary([], INPUTS) == ""
+    assert bounds_summary([upper, lower, upper, noise, lbfgs, lbfgs], INPUTS) == (
+        "hyperparameters at a bound: length scale of roll at its upper bound 1000, length scale of "
+        "V_geom at its lower bound 0.01, noise level at its upper bound 1000; 2 other convergence "
+        "warning(s), the first: lbfgs failed to converge after 16 iteration(s) (status=2)"
+    )
 
 
 # -- MLflow round trips -------------------------------------------------------------------
@@ -236,12 +276,10 @@ def test_saved_and_loaded_csdm_predicts_the_same(fitted, queries, tmp_path):
 def test_registered_csdm_loads_back_by_name(fitted, queries, mlflow_store):
     """stage_run + log_csdm + register_csdm into a temporary SQLite store, then
     load_csdm("models:/csdm-T@<alias>"): same inputs, mean, variance and stop probability."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        with tracking.stage_run("test", "csdm-roundtrip", {"csdm": {"inputs": list(INPUTS)}}):
-            uri = tracking.log_csdm(fitted, "csdm")
-        version = tracking.register_csdm(uri, "csdm-T", "seed0-alpha3p0")
-        loaded = tracking.load_csdm("models:/csdm-T@seed0-alpha3p0")
+    with tracking.stage_run("test", "csdm-roundtrip", {"csdm": {"inputs": list(INPUTS)}}):
+        uri = tracking.log_csdm(fitted, "csdm")
+    version = tracking.register_csdm(uri, "csdm-T", "seed0-alpha3p0")
+    loaded = tracking.load_csdm("models:/csdm-T@seed0-alpha3p0")
     assert version == 1
     assert (mlflow_store / "mlflow.db").is_file()
     _assert_same_predictions(loaded, fitted, queries)

@@ -1,19 +1,25 @@
 """The whole pipeline through ``dvc repro`` on the tiny profile, in a scratch copy of the repo.
 
-Then: a second ``dvc repro`` does nothing, ``dvc metrics show`` reads the metrics, and a
-``dvc exp run --temp -S ...`` experiment logs to the same MLflow store as the workspace.
+Then: the outputs hold what the profile asks for (numbers in range, T steps per run, curves
+from the initial shape error), a second ``dvc repro`` does nothing, ``dvc metrics show`` reads
+the metrics, and a ``dvc exp run --temp -S ...`` experiment logs to the same MLflow store as the
+workspace.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+import pandas as pd
 import pytest
+import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -84,6 +90,75 @@ def test_repro_makes_every_output(project: tuple[Path, dict[str, str]]) -> None:
     bags = sorted(p.name for p in (work / "data/robot/mbrl/6in-seed0").iterdir())
     assert bags == ["episode_01", "episode_01.truth.json", "episode_02", "episode_02.truth.json"]
     assert (work / "dvc.lock").is_file()
+
+
+def _number(value: object) -> float:
+    assert isinstance(value, int | float) and math.isfinite(value), value
+    return float(value)
+
+
+def test_repro_outputs_hold_what_the_tiny_profile_asks_for(project: tuple[Path, dict[str, str]]) -> None:
+    """What the outputs hold, not only that they exist: per object, every method's numbers are
+    finite and in range, Geometric, Proposed and Proposed-GT end below the initial shape error of
+    data/clouds/<obj>/meta.json, the reference line is 15 % above Proposed-GT's mean final error,
+    the curves run t = 0..T from the initial error to each method's mean final error, the run
+    tables hold T steps for each of the runs, and the report's tables name every method."""
+    work, _ = project
+    params = yaml.safe_load((work / "params.yaml").read_text(encoding="utf-8"))
+    seeds = params["mbrl"]["seeds"]
+    plan = {params["evaluate"]["object"]: (params["evaluate"]["steps"], params["evaluate"]["runs"])}
+    for obj in params["generalize"]["objects"]:
+        plan[obj] = (params["generalize"]["steps"], params["generalize"]["runs_per_model"] * len(seeds))
+    report = (work / "reports/report.md").read_text(encoding="utf-8")
+    assert "**Orderings of the paper against this run**" in report
+    for obj, (steps, runs) in plan.items():
+        meta = json.loads((work / f"data/clouds/{obj}/meta.json").read_text())
+        initial = _number(meta["initial_shape_error"])
+        metrics = json.loads((work / f"reports/metrics/{obj}.json").read_text())
+        methods = [k for k, v in metrics.items() if isinstance(v, dict)]
+        assert {"Random", "Geometric", "Proposed", "Proposed-paper", "Proposed-GT"} <= set(methods)
+        assert initial > 0 and _number(metrics["initial_shape_error"]) == pytest.approx(initial, rel=1e-12)
+        final = {m: _number(metrics[m]["final_shape_error_mean"]) for m in methods}
+        for m in methods:
+            row = metrics[m]
+            assert row["runs"] == runs, (obj, m)
+            assert 0.0 < final[m] <= 1.5 * initial, (obj, m)
+            assert 0.0 <= _number(row["final_shape_error_std"]), (obj, m)
+            assert 1.0 <= _number(row["steps_to_reference_mean"]) <= steps + 1, (obj, m)
+            assert 0 <= row["reached_reference"] <= runs, (obj, m)
+            assert 0.0 <= _number(row["t1_deviation_mm_mean"]), (obj, m)
+            p = row["p_value_vs_proposed"]
+            assert (p is None) if m == "Proposed" else (0.0 <= _number(p) <= 1.0), (obj, m)
+            assert f"| {obj} | {m} | {runs} | " in report, (obj, m)  # the final-shape-error table
+        for m in ("Geometric", "Proposed", "Proposed-GT"):
+            assert final[m] < initial, (obj, m, final[m], initial)
+        assert _number(metrics["reference_line"]) == pytest.approx(1.15 * final["Proposed-GT"], rel=1e-9)
+
+        curves = pd.read_csv(work / f"reports/curves/{obj}.csv")
+        assert curves["step"].tolist() == list(range(steps + 1))
+        np.testing.assert_allclose(curves["reference_line"], metrics["reference_line"], rtol=1e-12)
+        for m in methods:
+            assert np.isfinite(curves[m]).all() and (curves[f"{m}_std"] >= 0).all(), (obj, m)
+            assert curves[m].iloc[0] == pytest.approx(initial, rel=1e-9), (obj, m)
+            assert curves[m].iloc[-1] == pytest.approx(final[m], rel=1e-9), (obj, m)
+
+        table = pd.read_parquet(work / f"reports/runs/{obj}.parquet")
+        assert set(table["method"]) == set(methods)
+        per_run = table.groupby(["method", "run"])["t"]
+        assert per_run.size().eq(steps).all() and len(per_run.size()) == len(methods) * runs
+        assert (per_run.apply(sorted).map(list) == [list(range(1, steps + 1))] * len(per_run.size())).all()
+        assert np.isfinite(table["shape_error"]).all() and (table["shape_error"] > 0).all()
+        last = table[table["t"] == steps].groupby("method")["shape_error"].mean()
+        for m in methods:
+            assert last[m] == pytest.approx(final[m], rel=1e-9), (obj, m)
+    for seed in seeds:
+        for alpha in params["mbrl"]["alphas"]:
+            curve = json.loads((work / f"reports/mbrl/seed{seed}-alpha{alpha}.json").read_text())
+            errors = [_number(e["shape_error"]) for e in curve["learning_curve"]]
+            assert [e["episode"] for e in curve["learning_curve"]] == list(
+                range(1, params["mbrl"]["n_episodes"] + 1)
+            )
+            assert all(e > 0 for e in errors) and curve["final_shape_error"] == errors[-1]
 
 
 def test_second_repro_does_nothing(project: tuple[Path, dict[str, str]]) -> None:

@@ -33,8 +33,6 @@ from pipeline.planning.rollout import RolloutEvaluator
 from pipeline.sim import GrindingSimulator, ResistanceModel
 from pipeline.sim.simulator import make_simulator
 
-pytestmark = pytest.mark.filterwarnings("ignore::sklearn.exceptions.ConvergenceWarning")
-
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "params.tiny.yaml"
 

@@ -4,7 +4,7 @@ and determinism, and the MBRL building blocks (random policy, episodes, initial 
 
 from __future__ import annotations
 
-import warnings
+import itertools
 
 import numpy as np
 import pandas as pd
@@ -491,11 +491,9 @@ def test_train_csdm_excludes_protective_stop_rows():
     clean rows alone with the same seed; the same rows not flagged as stops would change them."""
     inputs = ("V_geom", "roll")
     x_query = np.c_[np.linspace(0.1, 3.9, 15), np.linspace(-20, 20, 15)]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        clean = train_csdm(_dataset(None), inputs, 0, np.random.default_rng(0))
-        with_stops = train_csdm(_dataset(True), inputs, 0, np.random.default_rng(0))
-        unflagged = train_csdm(_dataset(False), inputs, 0, np.random.default_rng(0))
+    clean = train_csdm(_dataset(None), inputs, 0, np.random.default_rng(0))
+    with_stops = train_csdm(_dataset(True), inputs, 0, np.random.default_rng(0))
+    unflagged = train_csdm(_dataset(False), inputs, 0, np.random.default_rng(0))
     x, y = training_arrays(_dataset(True), inputs)
     assert x.shape == (30, 2) and y.max() < 10.0
     m_clean, v_clean = clean.predict_x(x_query)
@@ -511,11 +509,9 @@ def test_train_csdm_learns_the_stop_from_the_stopped_rows():
     data = _dataset(False).iloc[:30].copy()
     data["protective_stop"] = data["V_geom"] > 3.0
     inputs = ("V_geom", "roll")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        csdm = train_csdm(data, inputs, 0, np.random.default_rng(0), stop_c=100.0)
-        never = train_csdm(_dataset(None), inputs, 0, np.random.default_rng(0))
-        off = train_csdm(data, inputs, 0, np.random.default_rng(0), stop_c=None)
+    csdm = train_csdm(data, inputs, 0, np.random.default_rng(0), stop_c=100.0)
+    never = train_csdm(_dataset(None), inputs, 0, np.random.default_rng(0))
+    off = train_csdm(data, inputs, 0, np.random.default_rng(0), stop_c=None)
     assert data["protective_stop"].sum() >= 3
     roll = np.array([-20.0, 0.0, 20.0])
     low = csdm.stop_probability(np.c_[np.full(3, 1.5), np.zeros((3, 3))], np.c_[roll, np.zeros((3, 2))])
@@ -544,6 +540,36 @@ def test_a_cells_constant_stop_term_adds_the_penalty_to_the_papers_cost(workpiec
     np.testing.assert_allclose(const.evaluate(initial, planes, dev, 0.0, stops=False).costs, paper.costs)
 
 
+def brute_force_survival_costs(
+    chamfer: np.ndarray, stop: np.ndarray, start_error: float, stop_price: float, extra: np.ndarray
+) -> np.ndarray:
+    """``(K,)`` the survival-weighted cost (:mod:`pipeline.planning.cost`) by enumerating the
+    ``2 ** H`` stop branches of each candidate: step ``tau`` trips the stop with probability
+    ``P_tau``, independently; the first stop that trips costs ``stop_price`` once and ends the
+    sequence, the shape holding the error it had before that step for the rest of the horizon (later
+    draws then change nothing). A branch costs the mean over the horizon of its shape error after
+    each step plus ``extra``; the cost is the branches' probability-weighted sum."""
+    k_count, horizon = chamfer.shape
+    costs = np.zeros(k_count)
+    for k in range(k_count):
+        p = np.clip(stop[k], 0.0, 1.0)
+        for trips in itertools.product((False, True), repeat=horizon):
+            probability = float(np.prod([p[t] if trip else 1.0 - p[t] for t, trip in enumerate(trips)]))
+            shape, stopped, total = float(start_error), False, 0.0
+            for tau, trip in enumerate(trips):
+                total += extra[k, tau]
+                if stopped:
+                    pass  # the sequence ended at an earlier stop: the shape stays
+                elif trip:
+                    stopped = True
+                    total += stop_price
+                else:
+                    shape = chamfer[k, tau]
+                total += shape
+            costs[k] += probability * total / horizon
+    return costs
+
+
 def test_survival_cost_by_hand_and_the_step_level_form_at_one_step():
     """Two steps, P = 0.5 then 0.2, shape 10 -> 6 -> 3, price 1: S = 1, 0.5, 0.4. After step 1:
     0.5 x 6 + 0.5 x 10 = 8, plus 0.5 x 1; after step 2: 0.4 x 3 + 0.5 x 10 + 0.1 x 6 = 6.8, plus
@@ -554,17 +580,37 @@ def test_survival_cost_by_hand_and_the_step_level_form_at_one_step():
     stop = np.array([[0.5, 0.2]])
     got = survival_costs(chamfer, stop, 10.0, 1.0, np.zeros((1, 2)))
     assert got[0] == pytest.approx(7.7)
+    assert brute_force_survival_costs(chamfer, stop, 10.0, 1.0, np.zeros((1, 2)))[0] == pytest.approx(7.7)
     rng = np.random.default_rng(3)
     c, p = rng.uniform(0, 10, (20, 1)), rng.uniform(0, 1, (20, 1))
     step_level = (1 - p[:, 0]) * c[:, 0] + p[:, 0] * (10.0 + 2.0)
     np.testing.assert_allclose(survival_costs(c, p, 10.0, 2.0, np.zeros((20, 1))), step_level)
 
 
+@pytest.mark.parametrize("horizon", [1, 2, 3, 5])
+def test_survival_costs_equal_the_enumeration_of_every_stop_branch(horizon):
+    """Random shapes, stop probabilities (some exactly 0 or 1, some outside [0, 1], clipped), prices
+    and per-step extras: survival_costs equals the brute-force sum over the 2 ** H branches."""
+    from pipeline.planning.cost import survival_costs
+
+    rng = np.random.default_rng(horizon)
+    k_count = 40
+    chamfer = rng.uniform(0.0, 10.0, (k_count, horizon))
+    stop = rng.uniform(-0.2, 1.2, (k_count, horizon))
+    stop[:5] = rng.choice([0.0, 1.0], (5, horizon))
+    extra = rng.uniform(0.0, 3.0, (k_count, horizon)) * (rng.uniform(size=(k_count, horizon)) < 0.5)
+    for start, price in [(10.0, 1.0), (4.0, 0.0), (12.5, 7.0)]:
+        want = brute_force_survival_costs(chamfer, stop, start, price, extra)
+        np.testing.assert_allclose(survival_costs(chamfer, stop, start, price, extra), want, rtol=1e-12)
+
+
 def test_survival_cost_prices_a_likely_stop_by_the_steps_it_makes_unreachable():
     """A first plane that stops 90 % of the time, with a large gain promised after it, against a
     safe sequence of smaller gains: the step-level form ranks the risky one first (its later steps
-    assume the cut went through), the survival form the safe one."""
-    from pipeline.planning.rollout import Penalties, assemble, empty_outcomes, survival_costs
+    assume the cut went through), the survival form (assemble's default, the enumeration of the
+    stop branches) the safe one: risky 0.9 x (10 + 1 + 10 + 10) / 3 (stopped at once: the price,
+    then the shape held) + 0.1 x (9 + 1 + 0.5) / 3 = 9.65, safe (8 + 6 + 4) / 3 = 6."""
+    from pipeline.planning.rollout import Penalties, assemble, empty_outcomes
 
     out = empty_outcomes(2, 3)
     out.chamfer[:] = [[9.0, 1.0, 0.5], [8.0, 6.0, 4.0]]  # risky, safe
@@ -573,20 +619,21 @@ def test_survival_cost_prices_a_likely_stop_by_the_steps_it_makes_unreachable():
         getattr(out, name)[:] = 0
     out.commanded_z[:] = 0.0
     step_level = assemble(out, 10.0, 0.0, Penalties(1000.0, 1.0, "expected")).costs
+    survival = assemble(out, 10.0, 0.0, Penalties(1000.0, 1.0)).costs  # the default form
     np.testing.assert_allclose(
-        assemble(out, 10.0, 0.0, Penalties(1000.0, 1.0)).costs,
-        survival_costs(out.chamfer, out.stop, 10.0, 1.0, np.zeros((2, 3))),
-    )  # the default form
-    survival = survival_costs(out.chamfer, out.stop, 10.0, 1.0, np.zeros((2, 3)))
+        survival, brute_force_survival_costs(out.chamfer, out.stop, 10.0, 1.0, np.zeros((2, 3))), rtol=1e-12
+    )
+    np.testing.assert_allclose(
+        survival, [(0.9 * (10 + 1 + 10 + 10) + 0.1 * (9 + 1 + 0.5)) / 3, 6.0], rtol=1e-12
+    )
     assert step_level[0] < step_level[1]
     assert survival[1] < survival[0]
 
 
 def test_survival_stop_cost_of_a_rollout_is_survival_costs_of_its_outcomes(workpiece):
-    """RolloutEvaluator's default stop cost: the paper's outcomes scored by survival_costs (the
-    over-cut penalty added per step); stop_cost="expected" the step-level form; off, the paper's."""
-    from pipeline.planning.rollout import survival_costs
-
+    """RolloutEvaluator's default stop cost: the paper's outcomes scored by the survival-weighted
+    cost (the enumeration of the stop branches, the over-cut penalty added per step);
+    stop_cost="expected" the step-level form; off, the paper's."""
     initial, target = workpiece
     z = np.linspace(14.5, 20.0, 12)
     planes = np.c_[np.zeros((len(z), 2)), z][:, None, :].repeat(2, axis=1)
@@ -594,8 +641,8 @@ def test_survival_stop_cost_of_a_rollout_is_survival_costs_of_its_outcomes(workp
     paper = RolloutEvaluator(target, backend="fast").evaluate(initial, planes, dev, 0.0, stops=False)
     got = RolloutEvaluator(target, backend="fast", stop_price=3.0).evaluate(initial, planes, dev, 0.0)
     extra = 1000.0 * paper.overcut
-    want = survival_costs(paper.chamfer, paper.stop, paper.start_error, 3.0, extra)
-    np.testing.assert_allclose(got.costs, want)
+    want = brute_force_survival_costs(paper.chamfer, paper.stop, paper.start_error, 3.0, extra)
+    np.testing.assert_allclose(got.costs, want, rtol=1e-12)
     assert (paper.stop[:, 0] > 0).any()
     step = RolloutEvaluator(target, backend="fast", stop_price=3.0, stop_cost="expected")
     p = paper.stop

@@ -219,7 +219,6 @@ def test_report_holds_every_figure_and_table(run_dir: Path) -> None:
     text = (run_dir / "reports" / "report.html").read_text(encoding="utf-8")
     assert "16.6 ± 2.7" in text and "0.16 ± 0.3" in text  # Table I beside ours
     assert "27.3 ± 1.9" in text  # Table II beside ours
-    assert tables.HOLDS in text
     assert "42.0" in text and "not recorded" in text  # timed and untimed stages
     assert "scipy" in text and "git commit" in text
     assert "a safety price of 1 mm² per stop" in text and "mpc.depth_sampling = fixed" in text
@@ -325,6 +324,55 @@ def _corrupt(path: Path, how: str) -> None:
         path.write_bytes(b"\x00\x01 this is not the file you are looking for {")
     elif how == "columns":
         pd.DataFrame({"x": [1, 2]}).to_csv(path, index=False)
+
+
+def _markdown_rows(md: str, caption: str) -> list[list[str]]:
+    """The body rows of the pipe table under ``**caption**`` in the Markdown report, as cells."""
+    lines = md.splitlines()
+    start = lines.index(f"**{caption}**") + 2  # the caption, a blank line
+    assert lines[start + 1].startswith("| --- |")
+    rows = []
+    for line in lines[start + 2 :]:
+        if not line.startswith("|"):
+            break
+        rows.append([cell.strip() for cell in re.split(r"(?<!\\)\|", line)[1:-1]])
+    return rows
+
+
+def test_report_judges_each_claim_on_the_run_it_reads(run_dir: Path) -> None:
+    """Object B's Proposed made worse (1.4) than Geometric (1.3), Random (1.35), the reference
+    line (1.15 x 0.9) and 10 % above Proposed-GT (0.9): in the page's claims table exactly those
+    four of B's claims do not hold, judged on those numbers; every other claim of the tiny run
+    (A and C as built, B's Proposed-GT <= Proposed and its steps) holds."""
+    metrics_b = json.loads((run_dir / "reports" / "metrics" / "B.json").read_text(encoding="utf-8"))
+    metrics_b["Proposed"]["final_shape_error_mean"] = 1.4
+    (run_dir / "reports" / "metrics" / "B.json").write_text(json.dumps(metrics_b), encoding="utf-8")
+    result = _invoke(run_dir)
+    assert result.exit_code == 0, result.output
+    md = (run_dir / "reports" / "report.md").read_text(encoding="utf-8")
+    rows = _markdown_rows(md, "Orderings of the paper against this run")
+    verdict = {(r[0], r[1]): r[-1] for r in rows}
+    ours = {(r[0], r[1]): r[-2] for r in rows}
+    a, b = "task performance A", "task performance B"
+    failing = {
+        (b, "final error: Proposed < Geometric"),
+        (b, "final error: Proposed < Random"),
+        (b, "Proposed's final error within 10% of Proposed-GT's"),
+        (b, "Proposed ends at or below the reference line"),
+    }
+    assert {key for key, v in verdict.items() if v != tables.HOLDS} == failing
+    assert {verdict[key] for key in failing} == {tables.FAILS}
+    assert ours[(b, "final error: Proposed < Geometric")] == "1.4 < 1.3 (p = 0.001 *)"
+    assert ours[(b, "Proposed's final error within 10% of Proposed-GT's")] == "+55.6%"
+    assert ours[(b, "Proposed ends at or below the reference line")] == "1.4 ≤ 1.03"
+    assert verdict[(b, "final error: Proposed-GT ≤ Proposed")] == tables.HOLDS
+    assert verdict[(a, "final error: Proposed < Geometric")] == tables.HOLDS
+    assert ours[(a, "final error: Proposed < Geometric")] == "0.95 < 1.3 (p = 0.001 *)"
+    assert ours[(a, "Proposed's final error within 10% of Proposed-GT's")] == "+5.6%"
+    sections = {key[0] for key in verdict}
+    assert {"learning curves", "t = 1 (A)", "first step (A)", "steps to reference C"} <= sections
+    html = (run_dir / "reports" / "report.html").read_text(encoding="utf-8")
+    assert html.count('class="fails"') >= len(failing)
 
 
 def test_missing_metrics_fails_in_one_line_and_keeps_the_report(run_dir: Path) -> None:

@@ -90,38 +90,140 @@ def test_open_mesh_is_rejected():
         Workpiece(open_mesh)
 
 
-# -- the physics ----------------------------------------------------------------------------
+# -- the physics of a step, against hand computations from the model's constants ------------
+#
+# A flat cut of a box ``2 half`` wide commanded ``c`` deep is, actually cut, ``u = c - dz`` deep
+# over the whole top (area ``A``): ``V = u``. The balance ``K dz = F_n(actual cut)`` is then the
+# quadratic ``a gamma s u^2 + (a s + K) u - K c = 0`` with ``a = k / S_g`` and ``s = (A / A_ref)
+# ** zeta``: a closed form. A tilted plane near a top edge of the box cuts a triangular prism
+# 20 mm long whose apex edge lies ``u`` above the plane: legs ``u / sin t`` and ``u / cos t``, so
+# ``V = u / 2`` and ``A = 20 u / (sin t cos t)``; its balance is solved by bisection below.
+
+NOISELESS = RobotCellModel(noise_std_mm=0.0)
+BALANCE_TOL = 2e-4  # settle() solves the balance to SETTLE_TOL_MM = 1e-4 mm
 
 
-def test_deviation_follows_the_documented_formula():
-    m = RobotCellModel()
-    v, area, roll, pitch = 2.0, 150.0, 12.0, -18.0
-    f_n = m.specific_energy / m.belt_speed_mps * v * (1 + m.clogging_per_mm * v)
-    f_n *= (area / m.contact_area_ref_mm2) ** m.contact_area_exponent
-    k = m.stiffness_n_per_mm * np.exp(
-        m.stiffness_roll_gain * np.sin(np.deg2rad(roll)) + m.stiffness_pitch_gain * np.sin(np.deg2rad(pitch))
+def hand_force(m: RobotCellModel, v: float, area: float) -> float:
+    """The documented ``F_n = (k / S_g) V (1 + gamma V) (A / A_ref) ** zeta``, written out."""
+    return (
+        m.specific_energy
+        / m.belt_speed_mps
+        * v
+        * (1.0 + m.clogging_per_mm * v)
+        * (area / m.contact_area_ref_mm2) ** m.contact_area_exponent
     )
-    phys = m.physics(np.array([v, area, 10.0, 10.0, 4.0]), np.array([roll, pitch, 20.0]))
-    assert float(phys.normal_force_n) == pytest.approx(f_n, rel=1e-14)
-    assert float(phys.tangential_force_n) == pytest.approx(m.force_ratio * f_n, rel=1e-14)
-    assert float(phys.deviation_mm) == pytest.approx(f_n / k, rel=1e-14)
-    assert not phys.protective_stop
 
 
-def test_calibration_one_mm_over_the_reference_area_deviates_one_mm():
-    phys = RobotCellModel().physics(np.array([1.0, 400.0, 20.0, 20.0, 1.0]), np.zeros(3))
-    assert float(phys.deviation_mm) == pytest.approx(1.0, abs=0.05)
+def hand_stiffness(m: RobotCellModel, roll: float, pitch: float) -> float:
+    """The documented ``K = K0 exp(kappa_r sin roll + kappa_p sin pitch)``, written out."""
+    r, p = np.deg2rad(roll), np.deg2rad(pitch)
+    return m.stiffness_n_per_mm * float(
+        np.exp(m.stiffness_roll_gain * np.sin(r) + m.stiffness_pitch_gain * np.sin(p))
+    )
+
+
+def flat_balance(m: RobotCellModel, commanded_depth: float, area: float) -> float:
+    """``dz`` of a flat full-face cut ``commanded_depth`` deep: the quadratic's positive root."""
+    a, s, k = (
+        m.specific_energy / m.belt_speed_mps,
+        (area / m.contact_area_ref_mm2) ** m.contact_area_exponent,
+        m.stiffness_n_per_mm,
+    )
+    qa, qb, qc = a * m.clogging_per_mm * s, a * s + k, -k * commanded_depth
+    u = (-qb + np.sqrt(qb * qb - 4.0 * qa * qc)) / (2.0 * qa)
+    return commanded_depth - float(u)
+
+
+def wedge_balance(m: RobotCellModel, commanded_depth: float, roll: float, pitch: float) -> float:
+    """``dz`` of the wedge cut ``commanded_depth`` deep at tilt ``t = |roll| + |pitch|`` (one of
+    them 0): bisection of ``K (c - u) - F_n(V = u / 2, A = 20 u / (sin t cos t))``, which falls
+    from ``K c > 0`` at ``u = 0`` to ``-F_n < 0`` at ``u = c``."""
+    t = np.deg2rad(abs(roll) + abs(pitch))
+    k = hand_stiffness(m, roll, pitch)
+    lo, hi = 0.0, commanded_depth
+    for _ in range(200):
+        u = 0.5 * (lo + hi)
+        if k * (commanded_depth - u) > hand_force(m, u / 2.0, 20.0 * u / (np.sin(t) * np.cos(t))):
+            lo = u
+        else:
+            hi = u
+    return commanded_depth - 0.5 * (lo + hi)
+
+
+def box_cell(half: float, model: RobotCellModel = NOISELESS) -> RobotCell:
+    """A ``2 half`` square box 10 mm high over a 5 mm target of the same footprint."""
+    return RobotCell(box(half), box(half, top=5.0), model, ScannerModel(), np.random.default_rng(0))
+
+
+def test_force_and_stiffness_follow_the_documented_formulas():
+    """The two laws the force balance uses, against the module docstring's formulas, and the
+    calibration of K0: 1 mm of mean depth over A_ref pushes the unrolled robot back 1 mm."""
+    m = RobotCellModel()
+    for v, area, roll, pitch in [
+        (2.0, 150.0, 12.0, -18.0),
+        (0.3, 700.0, -25.0, 25.0),
+        (1.0, 400.0, 0.0, 0.0),
+    ]:
+        assert float(m.normal_force(np.asarray(v), np.asarray(area))) == pytest.approx(
+            hand_force(m, v, area), rel=1e-14
+        )
+        assert float(m.stiffness(roll, pitch)) == pytest.approx(hand_stiffness(m, roll, pitch), rel=1e-14)
+    assert hand_force(m, 1.0, 400.0) / hand_stiffness(m, 0.0, 0.0) == pytest.approx(1.0, abs=0.05)
+
+
+@pytest.mark.parametrize(
+    ("half", "depth"), [(10.0, 0.5), (10.0, 1.0), (10.0, 2.0), (10.0, 3.0), (5.0, 1.0), (14.0, 1.0)]
+)
+def test_flat_step_settles_where_the_spring_balances_the_force_of_the_actual_cut(half, depth):
+    """A flat cut commanded ``depth`` into a box's top: the step's deviation is the closed-form
+    root, its force ``K dz`` (and ``lambda`` of it tangentially), no stop, and the cut that lands
+    is the actual plane: the box is ``10 - depth + dz`` high afterwards."""
+    m, area = NOISELESS, (2 * half) ** 2
+    c = box_cell(half)
+    s = c.step(np.array([0.0, 0.0, 10.0 - depth]))
+    dz = flat_balance(m, depth, area)
+    assert 0.0 < dz < depth
+    assert s.deviation_mm == pytest.approx(dz, abs=BALANCE_TOL)
+    assert s.normal_force_n == pytest.approx(m.stiffness_n_per_mm * s.deviation_mm, rel=1e-12)
+    assert s.normal_force_n == pytest.approx(hand_force(m, depth - dz, area), abs=BALANCE_TOL * 30)
+    assert s.tangential_force_n == pytest.approx(m.force_ratio * s.normal_force_n, rel=1e-14)
+    assert not s.protective_stop
+    np.testing.assert_allclose(s.true_features, [depth, area, 2 * half, 2 * half, depth], rtol=1e-9)
+    np.testing.assert_array_equal(s.actual, [0.0, 0.0, 10.0 - depth + s.deviation_mm])
+    assert c.mesh().bounds[1, 2] == pytest.approx(10.0 - depth + s.deviation_mm, abs=1e-9)
+    assert c.mesh().volume == pytest.approx(area * (10.0 - depth + s.deviation_mm), rel=1e-9)
 
 
 def test_deviation_grows_with_depth_and_with_contact_area_at_equal_depth():
-    m = RobotCellModel()
-    v = np.linspace(0.1, 2.5, 20)
-    by_depth = m.physics(np.stack([v, np.full(20, 300.0), *np.ones((2, 20)), 2 * v], 1), np.zeros((20, 3)))
-    area = np.linspace(20.0, 700.0, 20)
-    by_area = m.physics(np.stack([np.ones(20), area, *np.ones((2, 20)), np.ones(20)], 1), np.zeros((20, 3)))
-    assert (np.diff(by_depth.deviation_mm) > 0).all()
-    assert (np.diff(by_area.deviation_mm) > 0).all()
-    assert (np.diff(by_area.normal_force_n, 2) < 0).all()  # sub-linear in the area (zeta < 1)
+    """Deeper flat cuts of one box deviate more; at the same commanded depth, wider boxes
+    (more contact area) deviate more, sub-linearly in the area (zeta < 1)."""
+    by_depth = [
+        box_cell(10.0).step(np.array([0.0, 0.0, 10.0 - d])).deviation_mm for d in (0.5, 1.0, 2.0, 3.0)
+    ]
+    by_area = [box_cell(h).step(np.array([0.0, 0.0, 9.0])).deviation_mm for h in (5.0, 10.0, 14.0)]
+    assert (np.diff(by_depth) > 0).all()
+    assert (np.diff(by_area) > 0).all()
+    assert by_area[2] / by_area[0] < (14.0 / 5.0) ** 2
+
+
+@pytest.mark.parametrize(("roll", "pitch"), [(20.0, 0.0), (-20.0, 0.0), (0.0, 20.0), (0.0, -20.0)])
+@pytest.mark.parametrize("depth", [2.0, 3.5])
+def test_tilted_step_settles_on_the_postures_stiffness(roll, pitch, depth):
+    """A tilted plane ``depth`` below the box's highest top edge: the step's deviation is the
+    hand-solved wedge balance with the posture's stiffness (roll and pitch load different
+    joints), and the plane that lands is the new surface."""
+    m = NOISELESS
+    c = box_cell(10.0)
+    action = np.array([roll, pitch, support(c.mesh(), [roll, pitch, 0.0]) - depth])
+    s = c.step(action)
+    dz = wedge_balance(m, depth, roll, pitch)
+    t = np.deg2rad(abs(roll) + abs(pitch))
+    assert s.true_features[0] == pytest.approx(depth / 2.0, rel=1e-9)
+    assert s.true_features[1] == pytest.approx(20.0 * depth / (np.sin(t) * np.cos(t)), rel=1e-9)
+    assert s.deviation_mm == pytest.approx(dz, abs=BALANCE_TOL)
+    assert s.normal_force_n == pytest.approx(hand_stiffness(m, roll, pitch) * s.deviation_mm, rel=1e-12)
+    assert not s.protective_stop
+    assert support(c.mesh(), action) == pytest.approx(action[2] + s.deviation_mm, abs=1e-9)
 
 
 def test_stiffness_depends_on_roll_and_on_pitch():
@@ -133,6 +235,27 @@ def test_stiffness_depends_on_roll_and_on_pitch():
     assert float(m.stiffness(20.0, 0.0)) != pytest.approx(float(m.stiffness(0.0, 20.0)))
 
 
+def test_stop_trips_on_the_settled_force_not_on_the_commanded_cut():
+    """Commanded 3 mm flat into the box, the cut as commanded would push 43.5 N, but the robot
+    settles at about 17.7 N: under the 20 N limit, no stop. A limit 1 % above the settled force
+    lets it through, 1 % below trips it, and the stopped step removes ``stop_residual`` of the
+    commanded depth."""
+    m = NOISELESS
+    depth, area = 3.0, 400.0
+    settled = m.stiffness_n_per_mm * flat_balance(m, depth, area)
+    assert hand_force(m, depth, area) > 2 * m.force_limit_n > 2 * settled
+    action = np.array([0.0, 0.0, 10.0 - depth])
+    assert not box_cell(10.0).step(action).protective_stop
+    below = RobotCellModel(noise_std_mm=0.0, force_limit_n=1.01 * settled)
+    assert not box_cell(10.0, below).step(action).protective_stop
+    above = RobotCellModel(noise_std_mm=0.0, force_limit_n=0.99 * settled)
+    c = box_cell(10.0, above)
+    s = c.step(action)
+    assert s.protective_stop and s.normal_force_n == pytest.approx(settled, abs=BALANCE_TOL * 30)
+    assert s.deviation_mm == pytest.approx((1 - m.stop_residual) * depth, abs=1e-12)
+    assert c.mesh().volume == pytest.approx(area * (10.0 - m.stop_residual * depth), rel=1e-9)
+
+
 def test_protective_stop_leaves_the_shape_nearly_unchanged():
     c = cell()
     s = c.step(np.array([0.0, 0.0, 4.0]))  # 6 mm over the whole 400 mm^2 top: 114 N
@@ -141,22 +264,6 @@ def test_protective_stop_leaves_the_shape_nearly_unchanged():
     assert s.deviation_mm == pytest.approx((1 - m.stop_residual) * 6.0, abs=1e-12)
     assert c.mesh().volume == pytest.approx(4000.0 - 400.0 * m.stop_residual * 6.0, rel=1e-9)
     assert not s.overcut
-
-
-def test_settle_balances_the_spring_against_the_force_of_the_actual_cut():
-    """A flat cut of a 20 x 20 mm box commanded c deep: the actual cut is c - dz deep over the
-    whole 400 mm^2 top, so K dz = (k / S_g) (c - dz) (1 + gamma (c - dz)) at A = A_ref."""
-    m = RobotCellModel(noise_std_mm=0.0, force_limit_n=1e9)
-    c = cell(model=m)
-    commanded = np.array([0.0, 0.0, 8.0])  # 2 mm deep
-    dz, f_n = c.settle(commanded, c.workpiece.removal(commanded))
-    depth = 2.0 - dz
-    analytic = m.specific_energy / m.belt_speed_mps * depth * (1 + m.clogging_per_mm * depth)
-    assert f_n == pytest.approx(analytic, abs=1e-3)
-    assert f_n == pytest.approx(m.stiffness_n_per_mm * dz, rel=1e-12)
-    assert 0.0 < dz < 2.0
-    s = c.step(commanded)
-    assert s.deviation_mm == pytest.approx(dz, abs=1e-12) and s.normal_force_n == pytest.approx(f_n)
 
 
 def test_full_face_cut_of_object_a_trips_the_stop_between_three_and_three_and_a_half_mm():

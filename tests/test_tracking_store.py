@@ -20,7 +20,7 @@ import yaml
 from typer.testing import CliRunner
 
 from pipeline.cli import app
-from pipeline.stages import evaluate
+from pipeline.sim import simulator
 from pipeline.tracking import EXPERIMENT_KIND_TAG, MODEL_TRAINING
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -51,7 +51,7 @@ def store(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, Any,
     mlflow.MlflowClient(uri).create_experiment("grind-collect", (work / "mlartifacts").as_uri())
 
     seen: dict[str, list[list[int]]] = defaultdict(list)
-    real_simulator = evaluate.make_simulator
+    real_simulator = simulator.make_simulator
 
     def watched_simulator(*args: Any) -> Any:
         """The evaluate stage's simulator, noting before each step what the open run holds."""
@@ -71,7 +71,6 @@ def store(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, Any,
     mp = pytest.MonkeyPatch()
     mp.chdir(work)
     mp.setenv("MLFLOW_TRACKING_URI", uri)
-    mp.setattr(evaluate, "make_simulator", watched_simulator)
     try:
         invoke("prepare", "--object", "A")
         invoke("collect", "--seed", "0", "--out", "data/collect/seed0.parquet")
@@ -79,6 +78,8 @@ def store(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, Any,
             "mbrl", "--seed", "0", "--data", "data/collect/seed0.parquet",
             "--out-dir", "models/csdm/A/seed0-alpha3.0", "--curve", "reports/mbrl/seed0-alpha3.0.json",
         )  # fmt: skip
+        # The evaluation's paired runs (algorithms.comparison.run_paired) build their simulators here.
+        mp.setattr(simulator, "make_simulator", watched_simulator)
         invoke("evaluate", "--models-dir", "models/csdm/A")
         yield work, mlflow.MlflowClient(uri), dict(seen)
     finally:

@@ -9,13 +9,23 @@ term). Its inputs are named columns chosen in params.yaml: ``[V_geom, roll]`` in
 Beside the GP, a CSDM may hold a :class:`~pipeline.models.stop.StopModel` learned on the same
 inputs, stopped steps included: the probability that a cut trips the protective stop, which
 the GP (trained without those steps, as in the paper) cannot know.
+
+A fit whose optimum puts a hyperparameter at its bound (typically the length scale of an input
+the data say is irrelevant, at the upper end of :data:`LENGTH_SCALE_BOUNDS`) makes scikit-learn
+raise a ``ConvergenceWarning`` per such hyperparameter (and one per optimiser start that did not
+converge); :func:`fit_gp` gathers them and logs one line per fit instead, naming the input and
+the bound. The fit itself, and so every number it gives, is untouched.
 """
 
 from __future__ import annotations
 
+import logging
+import re
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
+from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 from sklearn.pipeline import Pipeline, make_pipeline
@@ -34,6 +44,20 @@ LENGTH_SCALE_BOUNDS = (1e-2, 1e3)
 would fit noise) to a thousand (the input is irrelevant)."""
 NOISE_BOUNDS = (1e-8, 1.0)
 """White-noise level in normalised output units: up to the whole output variance."""
+
+logger = logging.getLogger(__name__)
+
+_AT_BOUND = re.compile(
+    r"dimension (?P<dim>\d+) of parameter (?P<param>\w+) is close to the specified "
+    r"(?P<side>lower|upper) bound (?P<bound>\S+?)\.(\s|$)"
+)
+"""sklearn's ``Kernel._check_bounds_params`` message for one hyperparameter at a bound."""
+_HYPERPARAMETERS = {
+    "k1__k1__constant_value": "signal variance",
+    "k1__k2__length_scale": "length scale",
+    "k2__noise_level": "noise level",
+}
+"""Names of :func:`make_gp`'s kernel hyperparameters, ``C * RBF + White``."""
 
 
 def model_inputs(features: FloatArray, actions: FloatArray, inputs: Sequence[str]) -> FloatArray:
@@ -64,6 +88,49 @@ def make_gp(n_inputs: int, n_restarts: int, seed: int) -> Pipeline:
         kernel=kernel, normalize_y=True, n_restarts_optimizer=n_restarts, random_state=seed
     )
     return make_pipeline(StandardScaler(), gp)
+
+
+def bounds_summary(messages: Sequence[str], inputs: Sequence[str]) -> str:
+    """One line for a fit's ``ConvergenceWarning`` messages: which hyperparameter (for a length
+    scale, which input) ended at which bound, then how many other convergence warnings came (an
+    optimiser start that did not converge) and the first one's first line; ``""`` for no
+    messages. ``inputs`` names the length scales' dimensions in order."""
+    at_bound: dict[str, None] = {}  # ordered and without repeats
+    other: list[str] = []
+    for text in messages:
+        match = _AT_BOUND.search(text)
+        if match is None:
+            other.append(text.splitlines()[0].rstrip(":") if text else text)
+            continue
+        name = _HYPERPARAMETERS.get(match["param"], match["param"])
+        dim = int(match["dim"])
+        if name == "length scale":
+            name = f"length scale of {inputs[dim] if dim < len(inputs) else f'input {dim}'}"
+        at_bound[f"{name} at its {match['side']} bound {float(match['bound']):g}"] = None
+    parts = []
+    if at_bound:
+        parts.append("hyperparameters at a bound: " + ", ".join(at_bound))
+    if other:
+        parts.append(f"{len(other)} other convergence warning(s), the first: {other[0]}")
+    return "; ".join(parts)
+
+
+def fit_gp(gp: Pipeline, x: FloatArray, y: FloatArray, inputs: Sequence[str], label: str) -> Pipeline:
+    """``gp.fit(x, y)`` (``x (N, n_inputs)``, ``y (N,)``) with its ``ConvergenceWarning`` s logged
+    as one line (:func:`bounds_summary`, prefixed by ``label``) at WARNING level instead of one
+    warning each; any other warning of the fit passes on as it was. Returns ``gp``, fitted."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ConvergenceWarning)
+        gp.fit(x, y)
+    for w in caught:
+        if not issubclass(w.category, ConvergenceWarning):
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno, source=w.source)
+    summary = bounds_summary(
+        [str(w.message) for w in caught if issubclass(w.category, ConvergenceWarning)], inputs
+    )
+    if summary:
+        logger.warning("%s: %s", label, summary)
+    return gp
 
 
 def observation_noise(gp: Pipeline) -> float:
@@ -137,8 +204,8 @@ class CSDM:
         self.gps = []
         for m in range(y2.shape[1]):
             gp = make_gp(x.shape[1], self.n_restarts, int(rng.integers(2**31 - 1)))
-            gp.fit(x, y2[:, m])
-            self.gps.append(gp)
+            label = f"CSDM fit, output {m} of {y2.shape[1]}, {len(x)} samples"
+            self.gps.append(fit_gp(gp, x, y2[:, m], self.inputs, label))
         return self
 
     def predict_x(self, x: FloatArray, *, noise: bool = True) -> tuple[FloatArray, FloatArray]:

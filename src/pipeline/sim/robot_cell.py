@@ -1,11 +1,11 @@
 """A second virtual grinding cell, after the paper's robot experiment (section VII).
 
-The workpiece is an exact solid (manifold3d), cut each step by the plane actually ground.
-The removal of a commanded plane is measured exactly on the solid: its volume, the contact
-area (the cross-section of the solid by the plane: the face the belt touches) and its bounding
-box in the plane frame. The grinding force grows with the mean removal depth and with the
-contact area, since more grains engage over a larger contact (the paper's reason for six CSDM
-inputs on the robot):
+The workpiece is an exact solid (manifold3d, :mod:`pipeline.sim.workpiece`), cut each step by
+the plane actually ground. The removal of a commanded plane is measured exactly on the solid:
+its volume, the contact area (the cross-section of the solid by the plane: the face the belt
+touches) and its bounding box in the plane frame. The grinding force grows with the mean
+removal depth and with the contact area, since more grains engage over a larger contact (the
+paper's reason for six CSDM inputs on the robot):
 
 ``F_n = (k / S_g) V (1 + gamma V) (A / A_ref) ** zeta``, ``F_t = lambda F_n``
 
@@ -33,120 +33,23 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import manifold3d as mf
 import numpy as np
 import trimesh
 from scipy.optimize import brentq
 
 from pipeline.config import check_range
 from pipeline.geometry.planes import plane_frames
-from pipeline.objects.cad import to_trimesh
 from pipeline.objects.sampling import sample_surface_even
-from pipeline.sim.resistance import StepPhysics
 from pipeline.sim.scanner import Scan, ScannerModel, scan_mesh
+from pipeline.sim.workpiece import Removal, Workpiece
 from pipeline.types import Cloud, FloatArray
 
-CONTACT_VOLUME_MM3 = 1e-6
-"""A plane that removes less than this touches nothing. Exact CSG of a plane through a vertex
-or along a face leaves round-off slivers (about 1e-12 mm^3 on a part of tens of mm); the
-lightest real contact, 0.01 mm over 1 mm^2, removes 1e-2 mm^3."""
+__all__ = ["SETTLE_TOL_MM", "CellStep", "Removal", "RobotCell", "RobotCellModel", "Workpiece", "Wrench"]
+"""``Removal`` and ``Workpiece`` live in :mod:`pipeline.sim.workpiece`; importable here too."""
 
 SETTLE_TOL_MM = 1e-4
 """The force balance of a step is solved to this deviation, mm: a thousandth of the cell's
 0.1 mm deviation noise."""
-
-
-@dataclass(frozen=True)
-class Removal:
-    """What one plane removes from the solid, measured exactly."""
-
-    volume_mm3: float
-    contact_area_mm2: float
-    """Area of the cut face: the cross-section of the solid by the plane."""
-    width_mm: float
-    """Extent of the removed piece along ``e1`` of :func:`plane_frames`."""
-    height_mm: float
-    """Extent along ``e2``."""
-    depth_mm: float
-    """Largest height of the removed piece above the plane (along ``n``)."""
-    contact_centroid_mm: FloatArray
-    """``(3,)`` centroid of the cut face, workpiece frame (the origin where there is none)."""
-
-    @property
-    def contact(self) -> bool:
-        return self.volume_mm3 > CONTACT_VOLUME_MM3 and self.contact_area_mm2 > 0.0
-
-    @property
-    def mean_depth_mm(self) -> float:
-        """``V = volume / A``, mm; 0 without contact."""
-        return self.volume_mm3 / self.contact_area_mm2 if self.contact else 0.0
-
-    @property
-    def features(self) -> FloatArray:
-        """``(5,)`` ``[V, A, w, h, d]`` (mm, mm^2, mm, mm, mm); all 0 without contact."""
-        if not self.contact:
-            return np.zeros(5)
-        v = self.mean_depth_mm
-        return np.array([v, self.contact_area_mm2, self.width_mm, self.height_mm, self.depth_mm])
-
-
-def to_manifold(mesh: trimesh.Trimesh) -> mf.Manifold:
-    """The exact solid of a watertight mesh; ValueError for one manifold3d rejects."""
-    solid = mf.Manifold(
-        mf.Mesh64(
-            vert_properties=np.ascontiguousarray(mesh.vertices, dtype=np.float64),
-            tri_verts=np.ascontiguousarray(mesh.faces, dtype=np.uint64),
-        )
-    )
-    if solid.status() != mf.Error.NoError or solid.is_empty():
-        raise ValueError(f"mesh is not a closed manifold solid ({solid.status()})")
-    return solid
-
-
-class Workpiece:
-    """The true shape: an exact solid, cut by planes ``n.p = z`` (SPEC.md, Units, frames, action)."""
-
-    def __init__(self, mesh: trimesh.Trimesh) -> None:
-        self.initial = to_manifold(mesh)
-        self.solid = self.initial
-        self._mesh: trimesh.Trimesh | None = None
-
-    def reset(self) -> None:
-        self.solid, self._mesh = self.initial, None
-
-    def removal(self, action: FloatArray) -> Removal:
-        """What the plane ``action = [roll, pitch, z]`` would remove, without cutting."""
-        frame = plane_frames(np.asarray(action, dtype=np.float64))
-        z = float(action[2])
-        piece, _ = self.solid.split_by_plane(tuple(frame[2]), z)
-        volume = float(piece.volume())
-        to_plane = np.zeros((3, 4))
-        to_plane[:, :3] = frame  # rows e1, e2, n: the plane frame's coordinates of a point
-        section = self.solid.transform(to_plane).slice(z)
-        area = float(section.area())
-        if volume <= CONTACT_VOLUME_MM3 or area <= 0.0:
-            return Removal(volume, area, 0.0, 0.0, 0.0, np.zeros(3))
-        uvw = np.asarray(piece.to_mesh64().vert_properties, dtype=np.float64)[:, :3] @ frame.T
-        extent = np.ptp(uvw, axis=0)
-        centre = np.zeros(2)
-        for ring in section.to_polygons():  # shoelace; holes wind the other way and subtract
-            p, q = np.asarray(ring, dtype=np.float64), np.roll(np.asarray(ring, dtype=np.float64), -1, 0)
-            cross = p[:, 0] * q[:, 1] - q[:, 0] * p[:, 1]
-            centre += ((p + q) * cross[:, None]).sum(axis=0) / 6.0
-        centroid = np.array([*(centre / area), z]) @ frame
-        return Removal(volume, area, float(extent[0]), float(extent[1]), float(uvw[:, 2].max() - z), centroid)
-
-    def cut(self, action: FloatArray) -> None:
-        """Remove everything with ``n.p > z``: keep ``n.p <= z`` (manifold3d keeps the side the
-        normal points to, so trim by ``-n`` at offset ``-z``)."""
-        n = plane_frames(np.asarray(action, dtype=np.float64))[2]
-        self.solid, self._mesh = self.solid.trim_by_plane(tuple(-n), -float(action[2])), None
-
-    def mesh(self) -> trimesh.Trimesh:
-        """The current solid as a watertight trimesh, mm (cached until the next cut)."""
-        if self._mesh is None:
-            self._mesh = to_trimesh(self.solid)
-        return self._mesh
 
 
 @dataclass(frozen=True)
@@ -236,19 +139,6 @@ class RobotCellModel:
         gain = self.stiffness_roll_gain * np.sin(np.deg2rad(roll_deg))
         gain = gain + self.stiffness_pitch_gain * np.sin(np.deg2rad(pitch_deg))
         return self.stiffness_n_per_mm * np.exp(gain)
-
-    def physics(self, features: FloatArray, actions: FloatArray) -> StepPhysics:
-        """Noise-free forces and deviation of commanded planes ``actions`` ``(K, 3)`` or ``(3,)``
-        whose true removal ``features`` ``[V, A, w, h, d]`` is ``(K, 5)`` or ``(5,)``
-        (:attr:`Removal.features`); a :class:`StepPhysics` of ``(K,)`` arrays or scalars."""
-        f, a = np.asarray(features, dtype=np.float64), np.asarray(actions, dtype=np.float64)
-        contact = f[..., 0] > 0.0
-        f_n = np.where(contact, self.normal_force(f[..., 0], f[..., 1]), 0.0)
-        stop = f_n > self.force_limit_n
-        dz = np.where(contact, f_n / self.stiffness(a[..., 0], a[..., 1]), 0.0)
-        dz = np.where(stop, (1.0 - self.stop_residual) * f[..., 4], dz)
-        f_t = self.force_ratio * f_n
-        return StepPhysics(normal_force_n=f_n, tangential_force_n=f_t, protective_stop=stop, deviation_mm=dz)
 
     def wrench(
         self, f_n: float, stop: bool, frame: FloatArray, point: FloatArray, rng: np.random.Generator
