@@ -40,7 +40,11 @@ directreg:
     DirectReg-L: {objects: [A], steps: 240, ae_epochs: 1, transition_epochs: 1, alias: L}
     DirectReg-AB: {objects: [A, B], steps: 60, ae_epochs: 1, transition_epochs: 1, alias: M}
     DirectReg-AC: {objects: [A, C], steps: 60, ae_epochs: 1, transition_epochs: 1, alias: M}
-recording: {state_points: 256}
+recording:                    # as params.yaml; the tf settings spelled out (a v1 bag needs none of them)
+  state_points: 256
+  tf_topic: /tf               # tf2_msgs/msg/TFMessage: moving frames
+  tf_static_topic: /tf_static # tf2_msgs/msg/TFMessage: fixed frames
+  tf_tolerance_s: 0.1         # s beyond a moving transform's samples before a step is unusable
 cell_planning: {steps: 3}
 robot_cell: {}
 scanner: {}

@@ -212,8 +212,11 @@ recording:
   scan_topic: /grinding/scan                 # sensor_msgs/msg/PointCloud2
   command_topic: /grinding/command           # geometry_msgs/msg/PoseStamped
   wrench_topic: /grinding/wrench             # geometry_msgs/msg/WrenchStamped
-  stop_topic: /grinding/protective_stop      # std_msgs/msg/Bool
-  frame_id: workpiece         # every scan and command must be in this frame
+  stop_topic: /grinding/protective_stop      # std_msgs/msg/Bool or ur_dashboard_msgs/msg/SafetyMode (a UR driver's safety_mode)
+  tf_topic: /tf                              # tf2_msgs/msg/TFMessage: moving frames (world -> tool0); optional (a v1 bag has none)
+  tf_static_topic: /tf_static                # tf2_msgs/msg/TFMessage: fixed frames (the clamp, the camera and its optical frame)
+  frame_id: workpiece         # the tf tree carries scans, commands and wrenches into it (no tree: they must be in it)
+  tf_tolerance_s: 0.1         # a stamp farther than this outside a moving transform's samples makes its step unusable, s
   force_limit_n: 20.0         # stop detection from the force where a bag has no stop topic (= robot_cell.force_limit_n)
   min_scan_points: 500        # a scan with fewer valid points is unusable
   state_points: 1024          # D of the planner on a cell: registered scans are thinned to this

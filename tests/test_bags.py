@@ -370,3 +370,105 @@ def test_ros2_bag_without_message_definitions(tmp_path: Path) -> None:
     with sqlite3.connect(path / "humble.db3") as db:
         db.execute("DELETE FROM message_definitions")
     assert_same(read_session(path), session)
+
+
+# -- RECORDING.md v2: folders of sessions, accepted types, the tf topics ------------------------------
+
+
+def test_a_folder_of_sessions_is_its_bags_in_name_order(tmp_path: Path) -> None:
+    from pipeline.io.sessions import expand_folders, group_sessions
+
+    session = make_session(np.random.default_rng(10))
+    cells = tmp_path / "cells"
+    write_session(cells / "d", session, "ros2-mcap")
+    write_session(cells / "b.bag", session, "ros1")
+    write_session(cells / "a", session, "ros2-sqlite3")
+    for part in ("c_1", "c_0"):
+        write_session(cells / f"{part}.bag", session, "ros1")
+    write_session(cells / ".e.bag", session, "ros1")  # hidden: a writer's leftover, not a session
+    (cells / "notes.txt").write_text("not a bag")
+    (cells / "b.bag.truth.json").write_text("{}")
+    (cells / "junk").mkdir()
+    groups = group_sessions([cells])
+    assert groups == [[cells / "a"], [cells / "b.bag"], [cells / "c_0.bag", cells / "c_1.bag"], [cells / "d"]]
+    assert [read_session(g).name for g in groups] == ["a", "b", "c", "d"]
+    # A bag folder is a session, not a folder of sessions; a folder holding no bag stays as given.
+    assert group_sessions([cells / "a", cells / "junk"]) == [[cells / "a"], [cells / "junk"]]
+    assert (
+        error_of([cells / "junk"])
+        == f"{cells / 'junk'}: a folder but not a ROS 2 bag (it has no metadata.yaml)"
+    )
+    assert expand_folders([cells / "b.bag", cells]) == [
+        cells / "b.bag",
+        *sorted(p for g in groups for p in g),
+    ]
+
+
+def test_the_stop_and_tf_topics_accept_their_types_only(tmp_path: Path) -> None:
+    string = ROS1.types["std_msgs/msg/String"]
+    for topic, expected in (
+        ("/grinding/protective_stop", "std_msgs/msg/Bool or ur_dashboard_msgs/msg/SafetyMode"),
+        ("/tf", "tf2_msgs/msg/TFMessage or tf/msg/tfMessage"),
+        ("/tf_static", "tf2_msgs/msg/TFMessage or tf/msg/tfMessage"),
+    ):
+        path = tmp_path / "typed.bag"
+        path.unlink(missing_ok=True)
+        with Writer1(path) as w:
+            conn = w.add_connection(topic, "std_msgs/msg/String", typestore=ROS1)
+            w.write(conn, 1, ROS1.serialize_ros1(string(data="hi"), "std_msgs/msg/String"))
+        assert error_of([path]) == f"{path}: {topic} carries std_msgs/msg/String, expected {expected}"
+    with pytest.raises(ValueError, match="distinct"):
+        RecordingTopics(tf="/grinding/scan")
+
+
+def test_a_tf_transform_that_is_no_rigid_motion_is_named(tmp_path: Path) -> None:
+    from rosbags.typesys import get_types_from_msg
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    store.register(
+        get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage")
+    )
+    t = store.types
+    zero = t["geometry_msgs/msg/TransformStamped"](
+        header=make_header(store, 5, "tool0"),
+        child_frame_id="workpiece",
+        transform=t["geometry_msgs/msg/Transform"](
+            translation=t["geometry_msgs/msg/Vector3"](0.0, 0.0, 0.1),
+            rotation=t["geometry_msgs/msg/Quaternion"](0.0, 0.0, 0.0, 0.0),
+        ),
+    )
+    path = write_session(tmp_path / "cell.bag", make_session(np.random.default_rng(11)), "ros1")
+    broken = tmp_path / "broken.bag"
+    from rosbags.rosbag1 import Reader as Reader1
+
+    with Reader1(path) as reader, Writer1(broken) as w:
+        conns = {c.id: w.add_connection(c.topic, c.msgtype, typestore=ROS1) for c in reader.connections}
+        for conn, stamp, raw in reader.messages():
+            w.write(conns[conn.id], stamp, raw)
+        tf = w.add_connection("/tf_static", "tf2_msgs/msg/TFMessage", typestore=store)
+        w.write(
+            tf,
+            5,
+            store.serialize_ros1(t["tf2_msgs/msg/TFMessage"](transforms=[zero]), "tf2_msgs/msg/TFMessage"),
+        )
+    assert error_of([broken]) == (
+        f"{broken}: a /tf_static transform 'tool0' -> 'workpiece' logged at 5 ns is not a rigid motion "
+        "(translation [0.0, 0.0, 0.1], quaternion [0.0, 0.0, 0.0, 0.0])"
+    )
+
+
+def test_recording_config_reads_the_tf_settings() -> None:
+    from pipeline.config import from_mapping
+    from pipeline.perception.recording_config import RecordingConfig
+
+    cfg = from_mapping(
+        RecordingConfig, {"tf_topic": "/cell/tf", "tf_tolerance_s": 0.25}, "recording", "p.yaml"
+    )
+    assert (cfg.topics.tf, cfg.topics.tf_static, cfg.tf_tolerance_s) == ("/cell/tf", "/tf_static", 0.25)
+    for bad, match in (
+        ({"tf_static_topic": "tf_static"}, "absolute topic name"),
+        ({"tf_tolerance_s": -1.0}, "tf_tolerance_s"),
+        ({"tf_topic": "/grinding/scan"}, "distinct"),
+    ):
+        with pytest.raises(InputError, match=match):
+            from_mapping(RecordingConfig, bad, "recording", "p.yaml")

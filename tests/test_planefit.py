@@ -1,7 +1,8 @@
 """Fitting the plane actually cut to the new cut face (pipeline.perception.planefit).
 
 Analytic answers: clouds on known planes, and scans ray cast from a sensor above and in
-front of object A's CAD mesh before and after an exact CSG cut at a known plane.
+front of object A's CAD mesh before and after an exact CSG cut at a known plane; small corner
+cuts scanned by the virtual cell's sensor.
 """
 
 from __future__ import annotations
@@ -16,11 +17,14 @@ import trimesh
 from pipeline.geometry.planes import plane_frames
 from pipeline.perception.planefit import (
     ABOVE_BAND_MM,
+    MIN_CUT_FACE_POINTS,
+    PlaneFit,
+    SmallFace,
     fit_cut_plane,
-    new_surface_mask,
-    scan_statistics,
 )
+from pipeline.perception.surface_change import new_surface_mask, scan_statistics
 from pipeline.sim.robot_cell import Workpiece
+from pipeline.sim.scanner import ScannerModel, raycast, scan_mesh
 
 OBJECTS = Path(__file__).resolve().parents[1] / "data" / "objects"
 SENSOR = np.array([0.0, -70.0, 110.0])
@@ -117,7 +121,7 @@ def test_recovers_the_actual_plane_with_outliers_and_half_the_face_hidden(
     for dz in (-0.3, 0.0, 1.0, 5.0):
         z_cmd = z_actual - dz
         fit = fit_cut_plane(after, before, np.array([roll, pitch, z_cmd]))
-        assert fit is not None
+        assert isinstance(fit, PlaneFit)
         assert fit.z_actual_mm == pytest.approx(z_actual, abs=0.02)
         assert fit.deviation_mm == pytest.approx(dz, abs=0.02)
         assert fit.n_inliers >= 100
@@ -140,7 +144,7 @@ def test_none_when_the_face_lies_above_the_band(initial: trimesh.Trimesh, before
     after = scan(cut(initial, np.array([0.0, 0.0, 22.0])), rng)
     assert fit_cut_plane(after, before, np.array([0.0, 0.0, 22.0 - ABOVE_BAND_MM - 1.0])) is None
     fit = fit_cut_plane(after, before, np.array([0.0, 0.0, 22.0 - 6.0]))
-    assert fit is not None
+    assert isinstance(fit, PlaneFit)
     assert fit.deviation_mm == pytest.approx(6.0, abs=0.02)
 
 
@@ -158,3 +162,72 @@ def test_spread_new_points_are_no_face(initial: trimesh.Trimesh, before: np.ndar
     after = scan(initial, rng)
     clutter = rng.uniform(after.min(axis=0), after.max(axis=0), (3 * len(after) // 10, 3))
     assert fit_cut_plane(np.vstack([after, clutter]), before, np.array([0.0, 0.0, 18.0])) is None
+
+
+# Small cut faces (RECORDING.md, Steps): corner cuts of object A's top, scanned by the virtual
+# cell's sensor (0.03 mm depth noise, about 0.35 mm spacing on the top; no pose error here).
+CELL_SENSOR = ScannerModel(pose_error_deg=0.0, pose_error_mm=0.0)
+
+
+def corner_plane(a_mm: float, b_mm: float, depth_mm: float) -> np.ndarray:
+    """``[roll, pitch, z]`` of the plane that cuts the front right corner (12, -12) off A's top face
+    (z = 23.5): its cut face runs ``a_mm`` along -x and ``b_mm`` along +y from the corner, and
+    lies ``depth_mm`` below it at the corner."""
+    corner = np.array([12.0, -12.0, 23.5])
+    p1, p2 = corner - np.array([a_mm, 0.0, 0.0]), corner + np.array([0.0, b_mm, 0.0])
+    n = np.cross(p2 - p1, corner - np.array([0.0, 0.0, depth_mm]) - p1)
+    n /= np.linalg.norm(n) * np.sign(n[2])
+    action = np.array([np.rad2deg(np.arctan2(-n[1], n[2])), np.rad2deg(np.arcsin(n[0])), float(n @ p1)])
+    np.testing.assert_allclose(plane_frames(action)[2], n, atol=1e-12)
+    return action
+
+
+def cell_scan(mesh: trimesh.Trimesh, rng: np.random.Generator) -> np.ndarray:
+    return scan_mesh(mesh, CELL_SENSOR, rng).points
+
+
+def visible_face_points(mesh: trimesh.Trimesh, plane: np.ndarray) -> int:
+    """Rays of the sensor whose noise-free hit lies on the plane: the face's points in a scan."""
+    depth, directions = raycast(mesh, CELL_SENSOR)
+    hit = np.isfinite(depth)
+    points = np.asarray(CELL_SENSOR.position_mm) + depth[hit][:, None] * directions[hit]
+    return int(np.count_nonzero(np.abs(points @ plane_frames(plane)[2] - plane[2]) < 1e-4))
+
+
+@pytest.fixture(scope="module")
+def cell_before(initial: trimesh.Trimesh) -> np.ndarray:
+    return cell_scan(initial, np.random.default_rng(200))
+
+
+@pytest.mark.parametrize(("a_mm", "b_mm", "depth_mm"), [(3.0, 4.0, 0.3), (3.0, 4.0, 0.6), (5.2, 2.8, 0.5)])
+def test_a_corner_cut_of_a_few_mm_is_fitted(
+    initial: trimesh.Trimesh, cell_before: np.ndarray, a_mm: float, b_mm: float, depth_mm: float
+) -> None:
+    # Its depth runs from 0 at the rim to a few tenths at the corner: most of its points lie
+    # closer to the surface before than the noise lets a point be called new.
+    rng = np.random.default_rng([int(10 * a_mm), int(10 * b_mm), int(10 * depth_mm)])
+    plane = corner_plane(a_mm, b_mm, depth_mm)
+    shape = cut(initial, plane)
+    after = cell_scan(shape, rng)
+    after = np.vstack([after, rng.uniform(after.min(axis=0), after.max(axis=0), (len(after) // 50, 3))])
+    on_face = visible_face_points(shape, plane)
+    assert 20 <= on_face <= 90  # the measured cell's small faces held 20 to 90 points
+    for dz in (-0.2, 0.0, 0.4):
+        fit = fit_cut_plane(after, cell_before, plane - [0.0, 0.0, dz])
+        assert isinstance(fit, PlaneFit)
+        assert fit.deviation_mm == pytest.approx(dz, abs=0.02)
+        assert 0.75 * on_face <= fit.n_inliers <= on_face + 3
+        assert fit.n_seeds < fit.n_inliers  # the seeds alone would not have made it
+
+
+def test_a_face_under_twenty_points_is_named_with_its_count(
+    initial: trimesh.Trimesh, cell_before: np.ndarray
+) -> None:
+    plane = corner_plane(2.0, 1.7, 0.5)
+    shape = cut(initial, plane)
+    on_face = visible_face_points(shape, plane)
+    assert 10 <= on_face < MIN_CUT_FACE_POINTS
+    found = fit_cut_plane(cell_scan(shape, np.random.default_rng(12)), cell_before, plane - [0.0, 0.0, 0.3])
+    assert isinstance(found, SmallFace)
+    assert 0.7 * on_face <= found.n_points <= on_face + 2
+    assert found.z_estimate_mm == pytest.approx(plane[2], abs=0.05)

@@ -15,7 +15,9 @@ import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
+from pipeline.constants import REGISTRATION_MIN_EIGENVALUE
 from pipeline.geometry.planes import action_to_plane
+from pipeline.perception.constraint import pose_constraint
 from pipeline.perception.registration import (
     UNTOUCHED_MARGIN_MM,
     ReferenceSurface,
@@ -146,6 +148,13 @@ def test_undoes_the_pose_error_of_a_first_scan(
     assert reg.fitness > 0.99
     assert 0.5 <= reg.correction_mm < 0.9
     assert reg.correction_deg == pytest.approx(0.5, abs=0.05)
+    # Held in every direction: the weakest (x, whose sides the sensor sees at a grazing angle)
+    # is four times the degeneracy threshold.
+    assert not reg.constraint.degenerate
+    assert reg.constraint.min_eigenvalue > 3 * REGISTRATION_MIN_EIGENVALUE
+    again = register_scan(moved(error, truth), reference, np.zeros((0, 3)), fallback=np.eye(4))
+    np.testing.assert_allclose(again.transform, reg.transform, atol=1e-9)  # a fallback only where degenerate
+    assert again.fallback_directions == 0
 
 
 def test_undoes_the_pose_error_after_three_cuts_on_untouched_surface_only(
@@ -202,3 +211,59 @@ def test_divergence_and_bad_input_raise(initial: trimesh.Trimesh, reference: Ref
         register_scan(moved(far, truth), reference, np.zeros((0, 3)))
     with pytest.raises(ValueError, match=r"\(N, 3\)"):
         register_scan(truth[:, :2], reference, np.zeros((0, 3)))
+
+
+# Degenerate registrations: a box whose visible untouched surface is one face, or two faces that
+# leave the translation along their common edge free (as late in a session, when the cuts have
+# taken every other face out of the untouched surface).
+BOX = trimesh.creation.box(
+    extents=(40.0, 40.0, 20.0), transform=trimesh.transformations.translation_matrix([0, 0, 10])
+)
+
+
+def test_pose_constraint_of_a_square_on_a_plane_is_analytic() -> None:
+    g = np.arange(-10.0, 10.0, 0.5) + 0.25
+    xx, yy = np.meshgrid(g, g)
+    points = np.c_[xx.ravel(), yy.ravel(), np.full(xx.size, 3.0)]
+    c = pose_constraint(points, np.tile([0.0, 0.0, 1.0], (len(points), 1)))
+    # Free: x, y and the rotation about z; held: z (1) and the tilts (half the scaled radius^2 each).
+    np.testing.assert_allclose(c.eigenvalues, [0.0, 0.0, 0.0, 0.5, 0.5, 1.0], atol=1e-9)
+    np.testing.assert_allclose(c.pivot_mm, [0.0, 0.0, 3.0], atol=1e-9)
+    assert c.n_weak == 3 and c.degenerate
+
+
+@pytest.mark.parametrize(("faces", "n_weak", "free"), [("top", 3, None), ("top+front", 1, 0)])
+def test_a_scan_that_can_slide_is_degenerate(faces: str, n_weak: int, free: int | None) -> None:
+    reference = ReferenceSurface(BOX)
+    rng = np.random.default_rng(11)
+    truth = scan(BOX, rng, noise=0.03)
+    if faces == "top":  # its inside: a rim point would find the sides of the CAD
+        truth = truth[(truth[:, 2] > 19.9) & (np.abs(truth[:, :2]) < 15.0).all(axis=1)]
+    error = pose_error(rng, mm=0.4, deg=0.3)
+    reg = register_scan(moved(error, truth), reference, np.zeros((0, 3)))
+    # The symptom: a fit as good as a right one by fitness and rmse, the pose error left in.
+    assert reg.rmse_mm < 0.04 and reg.fitness > 0.99
+    assert reg.constraint.degenerate and reg.constraint.n_weak == n_weak
+    assert reg.constraint.min_eigenvalue < 1e-3
+    if free is not None:  # top and front (-y) leave x free
+        assert abs(reg.constraint.eigenvectors[3 + free, 0]) > 0.99
+        assert reg.constraint.weakest_direction().startswith("along (")
+
+
+def test_fall_back_takes_only_the_weak_directions_from_the_earlier_pose() -> None:
+    reference = ReferenceSurface(BOX)
+    rng = np.random.default_rng(12)
+    truth = scan(BOX, rng, noise=0.03)  # top and front: x is free
+    error = pose_error(rng, mm=0.4, deg=0.3)
+    error[0, 3] = 0.4  # a pose error with a part along x, which the fit cannot see
+    reg = register_scan(moved(error, truth), reference, np.zeros((0, 3)))
+    assert residual_error(reg.transform, error, truth)[0] > 0.2
+    # The earlier scan's pose: right along x, 0.3 mm off in y and z, which the fit does hold.
+    earlier = np.linalg.inv(error)
+    earlier[1:3, 3] += 0.3
+    fixed = register_scan(moved(error, truth), reference, np.zeros((0, 3)), fallback=earlier)
+    point_err, angle_err = residual_error(fixed.transform, error, truth)
+    assert point_err < 0.05 and angle_err < 0.05
+    assert fixed.fallback_directions == 1
+    assert fixed.rmse_mm < 0.04
+    np.testing.assert_allclose(fixed.points, moved(fixed.transform, moved(error, truth)), atol=1e-9)

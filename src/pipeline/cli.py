@@ -48,6 +48,7 @@ STAGES: dict[str, tuple[str, str]] = {
     "ingest": ("pipeline.stages.ingest", "Read grinding-cell recordings (ROS bags) into the step table."),
     "train": ("pipeline.stages.train", "Train a CSDM on ingested recordings."),
     "plan": ("pipeline.stages.plan", "The next cutting surface for a scanned workpiece."),
+    "serve": ("pipeline.stages.serve", "Keep `grind plan` running: POST a scan, get the next cut (HTTP)."),
     "robot-collect": (
         "pipeline.stages.robot_collect",
         "Robot experiment: record and ingest the random initial cuts.",

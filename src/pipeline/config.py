@@ -29,7 +29,7 @@ def read_params(path: str | Path) -> dict[str, Any]:
     if not p.is_file():
         raise InputError("params file not found", p)
     try:
-        data = yaml.safe_load(p.read_text(encoding="utf-8"))
+        data = yaml.load(p.read_text(encoding="utf-8"), Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
     except yaml.YAMLError as exc:
         raise InputError(f"not valid YAML ({str(exc).splitlines()[0]})", p) from None
     if data is None:

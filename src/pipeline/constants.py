@@ -26,3 +26,16 @@ OVERCUT_TOLERANCE_MM = 0.1
 """Default over-cut tolerance (params ``evaluate``, ``generalize``, ``robot``
 ``overcut_tolerance_mm``): a cut this shallow into the target is within a 3D printer's layer
 (about 0.1 mm) and is sanded away; a deeper one ruins the part."""
+
+REGISTRATION_MIN_EIGENVALUE = 0.005
+"""A scan's registration is degenerate when the smallest eigenvalue of its point-to-plane normal
+equations, per point and in millimetres (``J^T J / n`` with the rotation scaled by the points'
+rms radius and each point's own normal in the scan, :mod:`pipeline.perception.constraint`), is
+under this: a slide of the largest pose error (1 mm, RECORDING.md) along that direction moves
+the points only sqrt(0.005) = 0.07 mm rms off their surfaces, so the rms residual rises from the
+worst depth noise (0.05 mm) to less than 1.7 times it, too little to tell the slid fit from the
+right one. Measured on the virtual cell's scans (pose errors up to 1 mm): 0.017 to 0.019 on
+every scan of four 8-step sessions on object A and on first scans of A, 0.017 of B, 0.023 of C
+(their weakest direction is x or the rotation about z: the sensor sees the x sides at a grazing
+angle), three times above; 0.0001 for A's base alone (a cut through the part at z = 5.3, which
+then slid 0.24 mm with rmse 0.021 mm); 0 for a single plane or a plane and one face across it."""

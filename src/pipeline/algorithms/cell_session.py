@@ -6,7 +6,9 @@ protective control may interrupt), scan again. The policy sees only the register
 (:func:`pipeline.algorithms.next_cut.observe`), never the cell's truth. The result is a
 :class:`pipeline.io.bags.Session` (what the bag holds) and the truth of every step (what
 only a simulator knows: the actual plane, the deviation, the stop, the scans' pose errors),
-so that ``grind ingest`` can be checked against it.
+so that ``grind ingest`` can be checked against it, and the timing of every step's phases, with
+which :func:`cell_frames` lets :func:`pipeline.io.bag_writer.write_session` write the session in
+the cell's own frames (RECORDING.md v2: the robot carrying the part, the fixed camera, ``/tf``).
 """
 
 from __future__ import annotations
@@ -16,13 +18,16 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from pipeline.algorithms.next_cut import Observation
 from pipeline.algorithms.policies import Decision, Policy
 from pipeline.geometry import chamfer, overcuts, removal_features
+from pipeline.io.poses import optical_frame_pose
 from pipeline.io.recording import CommandMsg, ScanMsg, Session
+from pipeline.io.tf_writer import OPTICAL, TOOL0, CellFrames, StepTimes, invert
 from pipeline.sim.robot_cell import RobotCell
-from pipeline.sim.scanner import Scan, visible_cloud
+from pipeline.sim.scanner import Scan, ScannerModel, visible_cloud
 from pipeline.types import Cloud, FloatArray
 
 TRUE_FEATURES = ("V", "A", "w", "h", "d")
@@ -37,6 +42,30 @@ APPROACH_S = 0.5
 """From the command to the first contact with the belt."""
 SCAN_DELAY_S = 0.5
 """From the end of the contact to the scan after it."""
+
+# The virtual cell's layout (RECORDING.md v2's typical cell), metres and degrees: poses are
+# (position, intrinsic z-y-x Euler angles: yaw, pitch, roll) of T_parent_child.
+TOOL0_AT_SENSOR = ((0.45, -0.15, 0.40), (-30.0, 10.0, 5.0))
+"""``world -> tool0`` where the robot presents the part to the sensor (and waits for each command)."""
+TOOL0_AT_BELT = ((0.40, 0.05, 0.28), (10.0, 30.0, -15.0))
+"""``world -> tool0`` at the first contact with the belt: 0.24 m and 54 deg from the sensor pose, so
+that the 0.4 s moves peak at about 1.1 m/s and 4 rad/s (a minimum-jerk move peaks at 1.875 times
+its mean speed)."""
+BELT_STROKE_M = (0.0, 0.02, 0.0)
+"""How far tool0 travels along the belt (world y) during a whole contact."""
+CLAMP = ((0.0, 0.0, 0.015), (90.0, 20.0, 0.0))
+"""``tool0 -> workpiece``: the base's bottom 15 mm out from the flange, on a fixture angled by 20 deg."""
+CAMERA_LINK_TO_OPTICAL_M = (0.0, 0.015, 0.0)
+"""``camera_link -> camera_depth_optical_frame`` offset (the depth imager 15 mm left of the link);
+its rotation is the optical one (z forward, x right, y down from camera_link's x forward, z up)."""
+HAND_EYE_MAX_MM = 0.5
+HAND_EYE_MAX_DEG = 0.25
+"""Bounds of the hand-eye error, a rigid motion of the workpiece frame (as a scan's pose error):
+a rotation of 0.5 to 1 times HAND_EYE_MAX_DEG about a random axis through the workpiece origin,
+then a translation of 0.5 to 1 times HAND_EYE_MAX_MM. At the camera (about 130 mm from the part)
+it is an offset of at most about 1.1 mm and 0.25 deg; with the scanner's own pose error (0.5 mm,
+0.5 deg) a scan stays within RECORDING.md's "about 1 mm and 0.5 deg" in translation (1 mm) and
+0.75 deg in rotation."""
 
 
 class RandomVolumePolicy:
@@ -82,6 +111,62 @@ class RecordedSession:
     observed_errors: FloatArray
     """``(T + 1,)`` shape error at t = 0..T as the cell measures it: the planner's state (the
     registered scan) against the visible target."""
+    timeline: tuple[StepTimes, ...] = ()
+    """When each step's command, contact, end of contact and scan after happened (session ns)."""
+
+
+def _pose(spec: tuple[tuple[float, float, float], tuple[float, float, float]]) -> FloatArray:
+    pose = np.eye(4)
+    pose[:3, :3] = Rotation.from_euler("ZYX", spec[1], degrees=True).as_matrix()
+    pose[:3, 3] = spec[0]
+    return pose
+
+
+def hand_eye_error(rng: np.random.Generator) -> FloatArray:
+    """``(4, 4)`` mm: a hand-eye calibration error within the bounds of ``HAND_EYE_MAX_*``.
+
+    Draws an axis, an angle, a direction and a length from ``rng``, in this order.
+    """
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    angle = np.deg2rad(HAND_EYE_MAX_DEG) * rng.uniform(0.5, 1.0)
+    shift = rng.normal(size=3)
+    shift *= HAND_EYE_MAX_MM * rng.uniform(0.5, 1.0) / np.linalg.norm(shift)
+    error = np.eye(4)
+    error[:3, :3] = Rotation.from_rotvec(angle * axis).as_matrix()
+    error[:3, 3] = shift
+    return error
+
+
+def cell_frames(scanner: ScannerModel, frame_id: str, rng: np.random.Generator) -> CellFrames:
+    """The virtual cell's frames: its layout above, the camera where ``scanner`` sees the part from
+    at the sensor pose, and a hand-eye error drawn from ``rng``."""
+    link = np.eye(4)
+    link[:3, :3] = [[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]
+    link[:3, 3] = CAMERA_LINK_TO_OPTICAL_M
+    return CellFrames(
+        tool0_at_sensor=_pose(TOOL0_AT_SENSOR), tool0_at_belt=_pose(TOOL0_AT_BELT),
+        stroke_m=np.array(BELT_STROKE_M), clamp=_pose(CLAMP),
+        camera_in_workpiece=optical_frame_pose(scanner.position_mm, scanner.look_at_mm, scanner.up),
+        link_to_optical=link, hand_eye_error_mm=hand_eye_error(rng), workpiece_frame=frame_id,
+    )  # fmt: skip
+
+
+def frames_truth(frames: CellFrames) -> dict[str, Any]:
+    """What the truth file says of a v2 recording's frames (JSON-ready)."""
+    error = np.asarray(frames.hand_eye_error_mm)
+    offset = invert(frames.camera_true()) @ frames.camera_calibrated()  # in the true optical frame
+    return {
+        "scan_frame": OPTICAL, "command_frame": frames.workpiece_frame, "wrench_frame": TOOL0,
+        "stop_topic": frames.stop_topic, "tf_rate_hz": frames.rate_hz,
+        "hand_eye_error": {
+            "transform_mm": error.tolist(),
+            "rotation_deg": float(np.rad2deg(Rotation.from_matrix(error[:3, :3]).magnitude())),
+            "translation_mm": float(np.linalg.norm(error[:3, 3])),
+            "camera_offset_mm": float(np.linalg.norm(offset[:3, 3]) * 1000.0),
+            "camera_offset_deg": float(np.rad2deg(Rotation.from_matrix(offset[:3, :3]).magnitude())),
+        },
+    }  # fmt: skip
 
 
 def _ns(seconds: float) -> int:
@@ -114,6 +199,7 @@ def record_session(
     w_m: list[FloatArray] = []
     stops: list[int] = []
     rows: list[dict[str, Any]] = []
+    timeline: list[StepTimes] = []
     clock = 0.0
 
     def take(scan: Scan) -> None:
@@ -136,6 +222,7 @@ def record_session(
     for t in range(1, steps + 1):
         decision = policy.act(obs.state, rng)
         clock += COMMAND_DELAY_S
+        command_clock = clock
         commands.append(
             CommandMsg(_ns(clock), frame_id, np.asarray(decision.action, dtype=np.float64).copy())
         )
@@ -150,6 +237,9 @@ def record_session(
         clock = contact + cell.model.contact_duration_s + SCAN_DELAY_S
         latest = cell.scan()
         take(latest)
+        timeline.append(StepTimes(
+            _ns(command_clock), _ns(contact), _ns(contact + cell.model.contact_duration_s), _ns(clock)
+        ))  # fmt: skip
         done.append(result.commanded)
         # The truth's shape error costs a noise-free raycast and a thinning (a tenth of a step):
         # taken where the evaluation reads it (t = 1 and the end), NaN in between.
@@ -184,4 +274,4 @@ def record_session(
         end_ns=_ns(clock),
     )
     truth = {"session": name, "initial_shape_error": rows_error[0], "steps": rows, "scans": scan_truth}
-    return RecordedSession(session, truth, obs.state, np.asarray(observed))
+    return RecordedSession(session, truth, obs.state, np.asarray(observed), tuple(timeline))

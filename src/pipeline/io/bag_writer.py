@@ -3,7 +3,9 @@
 Used to record simulated cells in the recording format (RECORDING.md) and to test readers on
 every container and PointCloud2 layout a real cell may produce. The conventions (log time =
 header stamp = session time; commands as ``Rx(roll) @ Ry(pitch)`` poses) are those of
-:mod:`pipeline.io.bags`.
+:mod:`pipeline.io.bags`. Without ``tf`` a session is written as v1 (every message in
+``workpiece``, stops as ``std_msgs/msg/Bool``); with ``tf`` as v2, in the cell's own frames with
+``/tf``, ``/tf_static`` and a UR driver's ``SafetyMode`` (:mod:`pipeline.io.tf_writer`).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import numpy as np
 from pipeline.io.pointcloud2 import encode_xyz, make_header
 from pipeline.io.poses import action_to_pose
 from pipeline.io.recording import BOOL, POSE_STAMPED, WRENCH_STAMPED, RecordingTopics, ScanMsg, Session
+from pipeline.io.tf_writer import TfRecording, frame_records, in_cell_frames, register_types
 from pipeline.types import FloatArray
 
 FORMATS = ("ros1", "ros2-sqlite3", "ros2-mcap")
@@ -117,6 +120,7 @@ def write_session(
     big_endian: bool = False,
     extra_fields: bool = False,
     organized: int | None = None,
+    tf: TfRecording | None = None,
 ) -> Path:
     """Write ``session`` as a bag, atomically; an existing bag at ``path`` is replaced whole.
 
@@ -132,6 +136,11 @@ def write_session(
     scan_dtype, big_endian, extra_fields : the PointCloud2 layout (see ``encode_xyz``).
     organized : write every scan as rows of this many points (the last row NaN-padded);
         None: one row.
+    tf : None: v1, every message as ``session`` holds it (``workpiece``). The cell's frames and
+        the steps' timing: v2 (RECORDING.md), scans in ``camera_depth_optical_frame``, wrenches in
+        ``tool0``, commands in ``workpiece``, ``/tf`` and ``/tf_static``, stops as
+        ``ur_dashboard_msgs/msg/SafetyMode`` on ``tf.frames.stop_topic`` with its definition in the
+        bag (:mod:`pipeline.io.tf_writer`).
 
     Returns
     -------
@@ -151,11 +160,23 @@ def write_session(
         raise ValueError(f"organized must be a row width >= 1, got {organized}")
     typestore = get_typestore(Stores.ROS1_NOETIC if fmt == "ros1" else Stores.LATEST)
     cloud = {"dtype": scan_dtype, "big_endian": big_endian, "extra_fields": extra_fields}
-    records = _records(session, topics, typestore, cloud, organized)
     names = [topics.scan, topics.command, topics.wrench]
-    if session.has_stop_topic:
-        names.append(topics.protective_stop)
     msgtypes = topics.types()
+    options: dict[str, dict[str, Any]] = {}
+    if tf is None:
+        records = _records(session, topics, typestore, cloud, organized)
+        if session.has_stop_topic:
+            names.append(topics.protective_stop)
+    else:
+        register_types(typestore)
+        frames, frame_types, options = frame_records(session, tf, topics, typestore, ros1=fmt == "ros1")
+        if clash := sorted(set(frame_types) & set(names)):
+            raise ValueError(f"the frame and stop topics {clash} are also scan, command or wrench topics")
+        # frames first at equal stamps (sorted is stable), so a reader meets /tf_static before the first scan
+        records = sorted(frames + _records(in_cell_frames(session, tf), topics, typestore, cloud, organized),
+                         key=lambda r: r[0])  # fmt: skip
+        names += list(frame_types)
+        msgtypes = {**msgtypes, **frame_types}
     with _replacing(dest) as tmp:
         writer: Any
         if fmt == "ros1":
@@ -164,7 +185,8 @@ def write_session(
             plugin = StoragePlugin.SQLITE3 if fmt == "ros2-sqlite3" else StoragePlugin.MCAP
             writer, serialize = Writer2(tmp, version=9, storage_plugin=plugin), typestore.serialize_cdr
         with writer:
-            conns = {n: writer.add_connection(n, msgtypes[n], typestore=typestore) for n in names}
+            conns = {n: writer.add_connection(n, msgtypes[n], typestore=typestore, **options.get(n, {}))
+                     for n in names}  # fmt: skip
             for stamp, topic, msg in records:
                 writer.write(conns[topic], stamp, serialize(msg, msgtypes[topic]))
     return dest

@@ -1,20 +1,22 @@
-"""Grinding-cell recordings (RECORDING.md): ROS 1 and ROS 2 bags in, sessions out, and back.
+"""Grinding-cell recordings (RECORDING.md v2): ROS 1 and ROS 2 bags in, sessions out, and back.
 
 A session is one workpiece ground step by step: scans (``sensor_msgs/msg/PointCloud2``),
 commanded cutting planes (``geometry_msgs/msg/PoseStamped``), wrenches
-(``geometry_msgs/msg/WrenchStamped``) and protective stops (``std_msgs/msg/Bool``). Bags may
-be ROS 1 ``.bag`` files, ROS 2 bag folders (``sqlite3`` or ``mcap`` storage) or raw ROS 2
-``.db3``/``.mcap`` files; all are read with ``rosbags.highlevel.AnyReader`` and need no ROS
-install. One session may be split over several bag files, which are read as one.
+(``geometry_msgs/msg/WrenchStamped``), protective stops (``std_msgs/msg/Bool`` or the UR driver's
+``ur_dashboard_msgs/msg/SafetyMode``) and the frame tree (``tf2_msgs/msg/TFMessage`` on ``/tf``
+and ``/tf_static``). Bags may be ROS 1 ``.bag`` files, ROS 2 bag folders (``sqlite3`` or ``mcap``
+storage) or raw ROS 2 ``.db3``/``.mcap`` files; all are read with ``rosbags.highlevel.AnyReader``
+and need no ROS install. One session may be split over several bag files, which are read as one.
+This module opens the bag and checks it; :mod:`pipeline.io.recording_reader` turns its messages
+into a :class:`Session` (time, frames and stops: see there).
 
 Conventions
 -----------
 - Units: bags hold metres, radians, newtons (REP 103); a :class:`Session` holds millimetres,
   degrees, newtons, newton-metres, and integer nanoseconds.
-- Time: every message is placed at its bag **log time** (receive time), on every topic. Header
-  stamps of different devices (scanner, force sensor, robot) need not share a clock; the log
-  time is what ``rosbag record`` / ``ros2 bag record`` orders by. :func:`write_session` writes
-  each message's session time as both its log time and its ``header.stamp``.
+- Time: steps are cut on each message's bag **log time** (receive time), on every topic, as in
+  v1; transforms are taken at each message's ``header.stamp``. :func:`write_session` writes each
+  message's session time as both its log time and its ``header.stamp``.
 - Commands: the orientation's rotation is ``R = Rx(roll) @ Ry(pitch)`` (yaw 0),
 
       R = [[ cp,     0,   sp    ],
@@ -26,28 +28,32 @@ Conventions
   plane's point nearest the origin, ``z n``; any other point of the plane gives the same z). A
   yaw (``R[0, 1]`` not ~0) or a non-unit quaternion is a ``problem`` on that command, not an
   error: the caller marks the step.
-- Frames: every ``frame_id`` is kept as read; messages in another frame than ``workpiece`` are
-  not rejected here (the caller names the step).
+- Frames: with a tf tree every message is carried into ``frame_id`` (``workpiece``); without one
+  (v1) every ``frame_id`` is kept as read and messages in another frame are not rejected here
+  (the caller names the step).
+- Message definitions: types are read from the definitions the bag carries (ROS 1 connection
+  headers, MCAP schemas, the ROS 2 sqlite3 ``message_definitions`` table); a standard ROS type
+  the bag carries no definition of comes from rosbags' typestore; any other type (a
+  ``SafetyMode`` in a ROS 2 Humble sqlite3 bag) is an error naming the topic and the type.
 
 Errors: a path that is missing, not a bag, truncated or corrupt, empty, without scan or command
-messages, or with a topic of the wrong message type is an :class:`InputError` naming the file.
-A scan that does not decode is a :class:`ScanMsg` with ``points_mm = None`` and the reason.
+messages, with a topic of the wrong message type, a type without a definition, or a frame the
+tf tree does not connect to ``frame_id`` is an :class:`InputError` naming the file. A scan that
+does not decode is a :class:`ScanMsg` with ``points_mm = None`` and the reason.
 """
 
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Collection, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from pipeline.errors import InputError
 from pipeline.io.bag_writer import FORMATS, write_session
-from pipeline.io.pointcloud2 import decode_xyz
 from pipeline.io.poses import action_to_pose, pose_to_action
 from pipeline.io.recording import CommandMsg, RecordingTopics, ScanMsg, Session
+from pipeline.io.recording_reader import SessionBuilder
 
 __all__ = [
     "FORMATS",
@@ -71,6 +77,12 @@ def _reason(err: BaseException) -> str:
     return text[0][:200] if text else type(err).__name__
 
 
+def _default_typestore(paths: Sequence[Path]) -> Any:
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS1_NOETIC if paths[0].suffix == ".bag" else Stores.LATEST)
+
+
 @contextlib.contextmanager
 def _opened(paths: Sequence[Path]) -> Iterator[Any]:
     """An open AnyReader over ``paths``; any failure to open is :class:`_Unreadable`.
@@ -80,12 +92,9 @@ def _opened(paths: Sequence[Path]) -> Iterator[Any]:
     exception types; none of them may reach a user as a traceback.
     """
     from rosbags.highlevel import AnyReader
-    from rosbags.typesys import Stores, get_typestore
 
-    ros1 = paths[0].suffix == ".bag"
-    default = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.LATEST)
     try:
-        reader = AnyReader(list(paths), default_typestore=default)
+        reader = AnyReader(list(paths), default_typestore=_default_typestore(paths))
         reader.open()
         reader.topics  # noqa: B018  (reads every connection; fails here on a broken index)
     except Exception as err:
@@ -97,8 +106,8 @@ def _opened(paths: Sequence[Path]) -> Iterator[Any]:
             reader.close()
 
 
-def _messages(reader: Any, wanted: Mapping[str, str]) -> Iterator[tuple[str, int, Any]]:
-    """``(topic, log time, message)`` for every message of every topic, in log-time order.
+def _messages(reader: Any, wanted: Collection[str]) -> Iterator[tuple[str, str, int, Any]]:
+    """``(topic, type, log time, message)`` for every message of every topic, in log-time order.
 
     Messages on topics not in ``wanted`` are not deserialised (``None``). A read or
     deserialisation failure (a truncated or corrupt bag) is :class:`_Unreadable`.
@@ -112,7 +121,7 @@ def _messages(reader: Any, wanted: Mapping[str, str]) -> Iterator[tuple[str, int
         except Exception as err:  # rosbags reading the bag's bytes, as in _opened
             raise _Unreadable(f"truncated or corrupt bag ({_reason(err)})") from None
         if conn.topic not in wanted:
-            yield conn.topic, int(stamp), None
+            yield conn.topic, conn.msgtype, int(stamp), None
             continue
         try:
             msg = reader.deserialize(raw, conn.msgtype)
@@ -121,7 +130,7 @@ def _messages(reader: Any, wanted: Mapping[str, str]) -> Iterator[tuple[str, int
                 f"truncated or corrupt bag: a {conn.topic} message at {stamp} ns does not "
                 f"deserialise ({_reason(err)})"
             ) from None
-        yield conn.topic, int(stamp), msg
+        yield conn.topic, conn.msgtype, int(stamp), msg
 
 
 def _bag_paths(paths: Sequence[str | Path] | str | Path) -> list[Path]:
@@ -159,11 +168,13 @@ def _check_topics(reader: Any, topics: RecordingTopics, where: Path, of: str) ->
     if reader.message_count == 0:
         raise InputError(f"the bag holds no messages{of}", where)
     infos = reader.topics
-    for name, expected in topics.types().items():
+    for name, accepted in topics.accepted().items():
         if name in infos:
             carried = sorted({c.msgtype for c in infos[name].connections})
-            if carried != [expected]:
-                raise InputError(f"{name} carries {', '.join(carried)}, expected {expected}{of}", where)
+            if len(carried) != 1 or carried[0] not in accepted:
+                raise InputError(
+                    f"{name} carries {', '.join(carried)}, expected {' or '.join(accepted)}{of}", where
+                )
     for name in (topics.scan, topics.command):
         if name not in infos or infos[name].msgcount == 0:
             present = sorted(infos)
@@ -174,65 +185,46 @@ def _check_topics(reader: Any, topics: RecordingTopics, where: Path, of: str) ->
     return topics.protective_stop in infos
 
 
-def _frozen(array: np.ndarray) -> np.ndarray:
-    array.setflags(write=False)
-    return array
+def _check_definitions(reader: Any, topics: RecordingTopics, paths: Sequence[Path], of: str) -> None:
+    """Make sure every type the reader deserialises has a definition.
+
+    AnyReader takes the definitions the bag carries (and only those, where it carries any). A
+    standard ROS type the bag lacks is added from rosbags' typestore; any other one is an error
+    naming the topic and the type.
+    """
+    infos = reader.topics
+    store = reader.typestore
+    default = None
+    for name in topics.accepted():
+        if name not in infos or infos[name].msgcount == 0:
+            continue
+        msgtype = infos[name].connections[0].msgtype
+        if msgtype in store.fielddefs:
+            continue
+        default = default or _default_typestore(paths)
+        if msgtype not in default.fielddefs:
+            raise InputError(
+                f"{name} carries {msgtype}, a type outside the standard ROS messages, and the bag carries "
+                f"no definition of it (ROS 1 connection headers, MCAP schemas or the ROS 2 "
+                f"message_definitions table){of}",
+                paths[0],
+            )
+        store.register({k: v for k, v in default.fielddefs.items() if k not in store.fielddefs})
 
 
-def _scan(stamp: int, msg: Any) -> ScanMsg:
-    try:
-        points = decode_xyz(msg) * 1000.0
-    except ValueError as err:
-        return ScanMsg(stamp, str(msg.header.frame_id), None, str(err))
-    return ScanMsg(stamp, str(msg.header.frame_id), _frozen(points))
-
-
-def _command(stamp: int, msg: Any) -> CommandMsg:
-    p, q = msg.pose.position, msg.pose.orientation
-    action, problem = pose_to_action(np.array([p.x, p.y, p.z]), np.array([q.x, q.y, q.z, q.w]))
-    return CommandMsg(stamp, str(msg.header.frame_id), _frozen(action), problem)
-
-
-def _read(bags: Sequence[Path], topics: RecordingTopics) -> Session:
+def _read(bags: Sequence[Path], topics: RecordingTopics, frame_id: str, tf_tolerance_s: float) -> Session:
     where, of = bags[0], (f" (in a session of {len(bags)} bags)" if len(bags) > 1 else "")
-    scans: list[ScanMsg] = []
-    commands: list[CommandMsg] = []
-    wrench_t: list[int] = []
-    wrenches: list[tuple[float, ...]] = []
-    wrench_frames: dict[str, None] = {}
-    stops: list[int] = []
+    builder = SessionBuilder(topics, frame_id, tf_tolerance_s, where)
     end_ns = 0
+    wanted = topics.accepted()
     with _opened(bags) as reader:
         has_stop = _check_topics(reader, topics, where, of)
-        for topic, stamp, msg in _messages(reader, topics.types()):
+        _check_definitions(reader, topics, bags, of)
+        for topic, msgtype, stamp, msg in _messages(reader, wanted):
             end_ns = max(end_ns, stamp)
-            if msg is None:
-                continue
-            if topic == topics.scan:
-                scans.append(_scan(stamp, msg))
-            elif topic == topics.command:
-                commands.append(_command(stamp, msg))
-            elif topic == topics.wrench:
-                f, t = msg.wrench.force, msg.wrench.torque
-                wrench_t.append(stamp)
-                wrenches.append((f.x, f.y, f.z, t.x, t.y, t.z))
-                wrench_frames.setdefault(str(msg.header.frame_id), None)
-            elif topic == topics.protective_stop and bool(msg.data):
-                stops.append(stamp)
-    w = np.array(wrenches, dtype=np.float64).reshape(-1, 6)
-    return Session(
-        name=_session_name(bags),
-        sources=tuple(str(b) for b in bags),
-        scans=tuple(scans),
-        commands=tuple(commands),
-        wrench_stamps_ns=_frozen(np.array(wrench_t, dtype=np.int64)),
-        forces_n=_frozen(w[:, :3].copy()),
-        torques_nm=_frozen(w[:, 3:].copy()),
-        wrench_frame_ids=tuple(wrench_frames),
-        stop_stamps_ns=_frozen(np.array(stops, dtype=np.int64)),
-        has_stop_topic=has_stop,
-        end_ns=end_ns,
-    )
+            if msg is not None:
+                builder.add(topic, msgtype, stamp, msg)
+    return builder.build(_session_name(bags), tuple(str(b) for b in bags), has_stop, end_ns)
 
 
 def _culprit(bags: Sequence[Path], topics: RecordingTopics) -> Path:
@@ -240,7 +232,7 @@ def _culprit(bags: Sequence[Path], topics: RecordingTopics) -> Path:
     for bag in bags:
         try:
             with _opened([bag]) as reader:
-                for _ in _messages(reader, topics.types()):
+                for _ in _messages(reader, topics.accepted()):
                     pass
         except _Unreadable:
             return bag
@@ -248,7 +240,11 @@ def _culprit(bags: Sequence[Path], topics: RecordingTopics) -> Path:
 
 
 def read_session(
-    paths: Sequence[str | Path] | str | Path, topics: RecordingTopics = RecordingTopics()
+    paths: Sequence[str | Path] | str | Path,
+    topics: RecordingTopics = RecordingTopics(),
+    *,
+    frame_id: str = "workpiece",
+    tf_tolerance_s: float = 0.1,
 ) -> Session:
     """Read one session from one bag or from the files it was split over.
 
@@ -257,20 +253,24 @@ def read_session(
     paths : ROS 1 ``.bag`` files (one or several), or ROS 2 bag folders (or raw ``.db3`` /
         ``.mcap`` files); a single path may be given bare.
     topics : the topic names to read.
+    frame_id : the frame the bag's tf tree carries every message into (``recording.frame_id``).
+    tf_tolerance_s : how far outside a moving transform's samples a stamp may lie.
 
     Returns
     -------
-    session : every message of the four topics, in log-time order, in mm and degrees.
+    session : every message of the recording's topics, in log-time order, in mm and degrees,
+        in ``frame_id`` where the bag has a tf tree.
 
     Raises
     ------
     InputError
         Naming the file: not found, not a bag, truncated or corrupt, empty, no scan or no
-        command messages, a topic with the wrong message type.
+        command messages, a topic with the wrong message type, a message type without a
+        definition, a frame the tf tree does not connect to ``frame_id``.
     """
     bags = _bag_paths(paths)
     try:
-        return _read(bags, topics)
+        return _read(bags, topics, frame_id, tf_tolerance_s)
     except _Unreadable as err:
         culprit = _culprit(bags, topics) if len(bags) > 1 else bags[0]
         raise InputError(str(err), culprit) from None

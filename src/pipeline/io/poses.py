@@ -15,6 +15,7 @@ reader takes ``z = position . n``, which any point of the plane gives alike.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -98,3 +99,32 @@ def pose_to_action(position: FloatArray, quaternion: FloatArray) -> tuple[FloatA
     if abs(yaw) > YAW_TOL_DEG:
         problems.append(f"orientation has a yaw of {yaw:.1f} deg (must be 0)")
     return action, "; ".join(problems)
+
+
+def optical_frame_pose(
+    position_mm: FloatArray | Sequence[float],
+    look_at_mm: FloatArray | Sequence[float],
+    up: FloatArray | Sequence[float],
+) -> FloatArray:
+    """The pose of a camera's optical frame, looking from ``position_mm`` at ``look_at_mm``.
+
+    An optical frame (ROS camera convention) has z forward along the optical axis, x to the right
+    of the image and y down it; ``up`` is the direction that appears upward in the image. These
+    are the pixel axes of :func:`pipeline.sim.scanner.ray_directions` (column 0 left, row 0 top).
+
+    Returns
+    -------
+    pose : (4, 4) float
+        Homogeneous ``[[R, t], [0, 1]]`` carrying optical-frame points into the frame of the
+        arguments, in metres: the columns of R are x (right), y (down), z (forward), t is
+        ``position_mm / 1000``.
+    """
+    eye = np.asarray(position_mm, dtype=np.float64) / 1000.0
+    forward = np.asarray(look_at_mm, dtype=np.float64) / 1000.0 - eye
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, np.asarray(up, dtype=np.float64))
+    right /= np.linalg.norm(right)
+    pose = np.eye(4)
+    pose[:3, :3] = np.stack([right, np.cross(forward, right), forward], axis=1)
+    pose[:3, 3] = eye
+    return pose

@@ -4,15 +4,27 @@ The plane cut lies parallel to the commanded one, ``n.p = z_cmd + dz`` (SPEC.md,
 deviation is one axis, along the normal), so the fit is one-dimensional: the offset
 ``z_actual`` of the new cut face along ``n``.
 
-1. The new cut face's candidates: points of the scan after that lie near the commanded
-   plane, ``n.p`` in ``[z_cmd - BELOW_BAND_MM, z_cmd + ABOVE_BAND_MM]``, and were not on the
-   surface before (``new_surface_mask``).
-2. The face is a sharp peak in the distribution of ``n.p`` over the candidates (its width is
-   the depth noise); outliers, newly uncovered old surface and stray points spread over the
-   band. The peak of a Gaussian kernel density (a fine histogram, smoothed) locates it.
-3. Around the peak, a clipped mean: the inliers within ``INLIER_SIGMAS`` robust sigmas (the
-   MAD) of the median, iterated until the set stops changing. A partial view leaves fewer
-   inliers but moves none of them, so it does not bias the offset.
+1. Seeds: points of the scan after that lie near the commanded plane, ``n.p`` in
+   ``[z_cmd - BELOW_BAND_MM, z_cmd + ABOVE_BAND_MM]``, and were not on the surface before
+   (:func:`pipeline.perception.surface_change.new_surface_mask`).
+2. The face is a sharp peak in the distribution of the seeds' ``n.p`` (its width is the
+   depth noise); outliers, newly uncovered old surface and stray points spread over the
+   band. The peak of a Gaussian kernel density (a fine histogram, smoothed) locates it, and
+   a clipped mean around it (the seeds within ``INLIER_SIGMAS`` robust sigmas of the median,
+   iterated) places it.
+3. The whole face: every point of the scan after within the inlier window of that plane
+   where the surface before lay at or above the plane (the material the cut removed was
+   there; :func:`pipeline.perception.surface_change.height_before`), the location refined
+   by a clipped mean over them until the set stops changing. The seeds alone are only the
+   part of a face deeper than the noise allows a point to be called new: a small corner cut,
+   whose depth runs from zero at its rim to a few tenths of a millimetre at the corner, has
+   a sixth to a half of its points among them, and selecting points by their depth below the
+   surface before also selects the depth noise that pushed them down. The height of the
+   surface before is measured on the scan before alone, so this selection does not bias the
+   offset; the old surface the plane meets lies below the plane and is left out.
+4. A face of ``MIN_CUT_FACE_POINTS`` points or more is fitted; a smaller one is named
+   (:class:`SmallFace`, with its count), never dropped silently. A partial view leaves fewer
+   points but moves none of them, so it does not bias the offset.
 
 Pure: arrays in, arrays out; nothing here reads files or logs.
 """
@@ -23,9 +35,9 @@ import dataclasses
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
-from scipy.spatial import cKDTree
 
 from pipeline.geometry.planes import plane_frames
+from pipeline.perception.surface_change import cloud_array, height_before, new_surface_mask, scan_statistics
 from pipeline.types import BoolArray, Cloud, FloatArray
 
 BELOW_BAND_MM = 1.0
@@ -37,27 +49,6 @@ ABOVE_BAND_MM = 9.0
 """How far above the commanded plane a cut face is looked for: the shallowest deviation of a
 completed step (+8 mm) and 1 mm of margin. A protective stop leaves nearly the whole
 commanded removal in place, so its face, if any, lies above this and the fit returns None."""
-
-NORMAL_NEIGHBOURS = 12
-"""Neighbours (the point included) of each point of the scan before whose best-fit plane gives
-its local normal and roughness: enough for the plane to average the depth noise, few
-enough to stay within about 0.6 mm on a 0.3 mm scan, on one face."""
-
-NEW_SURFACE_SIGMAS = 6.0
-"""A point of the scan after is new when it lies farther than this many noise sigmas from
-the surface before, along that surface's local normal. An old point's distance is the
-difference of two noisy samples, sigma times sqrt 2, so 6 sigma is 4.2 of its sigmas:
-about 3 old points in 100 000 are flagged (under one a scan), and a cut deeper than
-0.3 mm (at 0.05 mm noise; 0.18 mm at 0.03 mm) is seen."""
-
-NEW_SURFACE_MIN_TOL_MM = 0.1
-"""Smallest normal tolerance, for nearly noise-free scans: the CAD tessellation's chord sag
-and the registration's error stay under it."""
-
-FAR_SPACINGS = 3.0
-"""A point of the scan after is also new when no point before lies within this many median
-point spacings of it: there was no surface near it to compare along a normal (a region the
-material hid before)."""
 
 HISTOGRAM_BIN_MM = 0.01
 """Bin of the histogram of ``n.p``: a fifth of the smallest noise sigma (0.02 mm), so the
@@ -83,12 +74,21 @@ MAX_FACE_SPREAD_MM = 0.15
 """Largest robust spread of a face's inliers: three times the worst depth noise. Points
 spread evenly through the widest window have 1.4826 x 0.15 = 0.22 mm."""
 
-MIN_CUT_FACE_POINTS = 30
-"""Fewest inliers that make a cut face: about 3 mm^2 at a 10K-point scan's 0.3 mm spacing
-on object A, a corner grazed off. Fewer is noise, a sliver or newly uncovered old surface:
-no face. Measured on six simulated 30-step sessions on A (0.05 mm noise, pose errors,
-10 % protective stops): 70 faces fitted, all within 0.012 mm of the plane cut, none where
-nothing was cut; the 13 cuts missed removed 2.3 mm^3 or less each."""
+MIN_CUT_FACE_POINTS = 20
+"""Fewest points of a new cut face that is fitted, however small its area (RECORDING.md,
+Steps: a corner cut of 3 x 4 mm is one). Twenty points of 0.03 to 0.05 mm depth noise place
+the offset to 0.01 mm (sigma over sqrt 20), a fifth of the accuracy asked of a step; a
+smaller face is named with its count (:class:`SmallFace`) and its step left unusable. On four
+8-step virtual-cell sessions on A (0.03 mm noise, pose errors) the 24 completed steps gave 21
+faces fitted within 0.0032 mm of the plane cut and 3 named, of 13, 14 and 17 points (14, 14 and
+18 rays of the sensor hit those faces); with 30 points and the seeds alone, 20 and 4 unnamed."""
+
+MIN_SEED_POINTS = 5
+"""Fewest new points (step 1) in the peak that make a face worth growing. The seeds are the
+part of a face deeper than ``NEW_SURFACE_SIGMAS`` of noise; an old point is flagged new about
+3 times in 100 000 (on the 27 steps of those sessions, at most 3 new points off the face in
+any 0.2 mm slab), while a 3 x 4 mm corner cut 0.3 mm deep (virtual scanner, 0.03 mm noise) has
+about 13."""
 
 PEAK_CONTRAST = 5.0
 """The peak's window must hold this many times the candidates that a uniform spread of the
@@ -114,14 +114,16 @@ class PlaneFit:
     deviation_mm : float
         ``z_actual - z_cmd`` (SPEC.md: positive is a shallower cut).
     n_inliers : int
-        Points of the new cut face the offset was fitted to.
+        Points of the new cut face the offset was fitted to (step 3 of the module).
     residual_mm : float
         Robust spread (1.4826 MAD) of the inliers' ``n.p`` about ``z_actual``.
     area_mm2 : float
         Visible area of the face: the area of the ``AREA_CELL_MM`` cells of the plane that
         hold at least ``AREA_CELL_POINTS`` inliers.
     inlier_fraction : float
-        Inliers over all candidates (new points in the band).
+        Seeds in the face's peak over all seeds (new points in the band).
+    n_seeds : int
+        New points (step 1) in the face's peak.
     """
 
     z_actual_mm: float
@@ -130,89 +132,23 @@ class PlaneFit:
     residual_mm: float
     area_mm2: float
     inlier_fraction: float
+    n_seeds: int
 
 
 @dataclasses.dataclass(frozen=True)
-class ScanStatistics:
-    """Point spacing and depth noise of a scan, measured on the scan itself.
+class SmallFace:
+    """A new cut face found, with fewer than ``MIN_CUT_FACE_POINTS`` points: too small to fit.
 
     Attributes
     ----------
-    spacing_mm : float
-        Median distance from a point to its nearest neighbour.
-    noise_mm : float
-        Median local roughness: the rms distance of a point's neighbours from their
-        best-fit plane.
-    normals : (M, 3) float
-        Unit local normal of every point (sign arbitrary).
+    n_points : int
+        Points of the face (step 3 of the module).
+    z_estimate_mm : float
+        Where the face lies, from those points (not a fit to trust).
     """
 
-    spacing_mm: float
-    noise_mm: float
-    normals: FloatArray
-
-
-def scan_statistics(scan: Cloud, neighbours: int = NORMAL_NEIGHBOURS) -> ScanStatistics:
-    """Point spacing, depth noise and local normals of a scan.
-
-    Parameters
-    ----------
-    scan : (M, 3) float
-        At least ``neighbours`` points.
-    neighbours : int
-        Points (the point itself included) in each local plane fit.
-
-    Returns
-    -------
-    ScanStatistics
-    """
-    pts = _cloud(scan, "scan")
-    if len(pts) < neighbours:
-        raise ValueError(f"need at least {neighbours} points, got {len(pts)}")
-    dist, idx = cKDTree(pts).query(pts, k=neighbours, workers=-1)
-    local = pts[idx] - pts[idx].mean(axis=1, keepdims=True)
-    values, vectors = np.linalg.eigh(np.einsum("nki,nkj->nij", local, local) / neighbours)
-    roughness = np.sqrt(np.maximum(values[:, 0], 0.0))
-    # Rescale: the plane fit absorbs 3 of the k degrees of freedom of the residuals.
-    noise = float(np.median(roughness)) * np.sqrt(neighbours / (neighbours - 3))
-    return ScanStatistics(float(np.median(dist[:, 1])), noise, vectors[:, :, 0])
-
-
-def new_surface_mask(
-    after: Cloud, before: Cloud, tol_mm: float | None = None, far_mm: float | None = None
-) -> BoolArray:
-    """Points of the scan after that were not on the surface before.
-
-    A point is new when its distance from the surface before, along the local normal of
-    its nearest point before, exceeds ``tol_mm``, or when no point before lies within
-    ``far_mm``. Comparing along the normal rather than point to point is what lets a cut
-    shallower than the scans' spacing be seen: the points of two scans of the same surface
-    lie up to half a spacing apart sideways, but only the noise apart along the normal.
-
-    Parameters
-    ----------
-    after : (N, 3) float
-        The scan after the step, registered.
-    before : (M, 3) float
-        The scan before the step, registered.
-    tol_mm : float, optional
-        Normal tolerance; default ``max(NEW_SURFACE_SIGMAS * noise, NEW_SURFACE_MIN_TOL_MM)``
-        with the noise measured on ``before``.
-    far_mm : float, optional
-        Distance tolerance; default ``FAR_SPACINGS`` times the median spacing of ``before``.
-
-    Returns
-    -------
-    mask : (N,) bool
-    """
-    post = _cloud(after, "after")
-    pre = _cloud(before, "before")
-    stats = scan_statistics(pre)
-    tol = max(NEW_SURFACE_SIGMAS * stats.noise_mm, NEW_SURFACE_MIN_TOL_MM) if tol_mm is None else tol_mm
-    far = FAR_SPACINGS * stats.spacing_mm if far_mm is None else far_mm
-    dist, idx = cKDTree(pre).query(post, k=1, workers=-1)
-    along = np.abs(np.einsum("ij,ij->i", post - pre[idx], stats.normals[idx]))
-    return np.asarray((along > tol) | (dist > far))
+    n_points: int
+    z_estimate_mm: float
 
 
 def fit_cut_plane(
@@ -223,8 +159,8 @@ def fit_cut_plane(
     below_band_mm: float = BELOW_BAND_MM,
     above_band_mm: float = ABOVE_BAND_MM,
     tol_mm: float | None = None,
-    min_inliers: int = MIN_CUT_FACE_POINTS,
-) -> PlaneFit | None:
+    min_points: int = MIN_CUT_FACE_POINTS,
+) -> PlaneFit | SmallFace | None:
     """Fit the plane actually cut, parallel to the commanded one, to the new cut face.
 
     Parameters
@@ -239,47 +175,74 @@ def fit_cut_plane(
         The band of ``n.p`` searched, ``[z_cmd - below, z_cmd + above]``.
     tol_mm : float, optional
         ``new_surface_mask``'s normal tolerance (default: from the scan before's noise).
-    min_inliers : int
-        Fewest inliers that make a face.
+    min_points : int
+        Fewest points of a face that is fitted.
 
     Returns
     -------
-    PlaneFit, or None
-        None when no cut face is found: fewer than ``min_inliers`` inliers, no peak
-        (``PEAK_CONTRAST``) or a spread too wide for a face (``MAX_FACE_SPREAD_MM``). The
-        caller decides what that means (a protective stop, a plane that missed the
-        workpiece).
+    PlaneFit, SmallFace or None
+        A face of ``min_points`` or more is fitted; a smaller one is a :class:`SmallFace`
+        with its count. None when no cut face is found: fewer than ``MIN_SEED_POINTS``
+        seeds in the peak, no peak (``PEAK_CONTRAST``) or a spread too wide for a face
+        (``MAX_FACE_SPREAD_MM``). The caller decides what that means (a protective stop, a
+        plane that missed the workpiece).
     """
     cmd = np.asarray(commanded, dtype=np.float64)
     if cmd.shape != (3,):
         raise ValueError(f"commanded must be (3,), got {cmd.shape}")
-    post = _cloud(after_mm, "after_mm")
-    normal, z_cmd = plane_frames(cmd)[2], float(cmd[2])
+    post, pre = cloud_array(after_mm, "after_mm"), cloud_array(before_mm, "before_mm")
+    frame = plane_frames(cmd)
+    normal, z_cmd = frame[2], float(cmd[2])
     lo, hi = z_cmd - below_band_mm, z_cmd + above_band_mm
     height = post @ normal
-    in_band = (height >= lo) & (height <= hi)
-    if in_band.sum() < min_inliers:
+    band = np.flatnonzero((height >= lo) & (height <= hi))
+    if len(band) < MIN_SEED_POINTS:
         return None
-    candidates = np.flatnonzero(in_band)
-    candidates = candidates[new_surface_mask(post[candidates], before_mm, tol_mm)]
-    h = height[candidates]
-    if len(h) < min_inliers:
+    stats = scan_statistics(pre)
+    seeds = new_surface_mask(post[band], pre, tol_mm, stats=stats)
+    h = height[band][seeds]
+    if len(h) < MIN_SEED_POINTS:
         return None
-    peak = _density_peak(h, lo, hi)
-    location, sigma, inliers = _clipped_location(h, peak)
-    n_in = int(inliers.sum())
+    location, sigma, inliers = _clipped_location(h, _density_peak(h, lo, hi))
+    n_seeds = int(inliers.sum())
     width = 2.0 * _half_width(sigma)
-    background = (len(h) - n_in) / max(hi - lo - width, width) * width
-    if n_in < min_inliers or n_in < PEAK_CONTRAST * background or sigma > MAX_FACE_SPREAD_MM:
+    background = (len(h) - n_seeds) / max(hi - lo - width, width) * width
+    if n_seeds < MIN_SEED_POINTS or n_seeds < PEAK_CONTRAST * background or sigma > MAX_FACE_SPREAD_MM:
         return None
+    before_height, far = height_before(post[band], pre, stats, normal)
+    face, location, sigma = _grow_face(height[band], before_height, far, location, sigma)
+    n_face = int(face.sum())
+    if n_face < min_points:
+        return SmallFace(n_points=n_face, z_estimate_mm=location)
     return PlaneFit(
         z_actual_mm=location,
         deviation_mm=location - z_cmd,
-        n_inliers=n_in,
+        n_inliers=n_face,
         residual_mm=sigma,
-        area_mm2=_cell_area(post[candidates[inliers]] @ plane_frames(cmd)[:2].T),
-        inlier_fraction=n_in / len(h),
+        area_mm2=_cell_area(post[band][face] @ frame[:2].T),
+        inlier_fraction=n_seeds / len(h),
+        n_seeds=n_seeds,
     )
+
+
+def _grow_face(
+    h: FloatArray, before: FloatArray, far: BoolArray, location: float, sigma: float, max_rounds: int = 20
+) -> tuple[BoolArray, float, float]:
+    """The whole face around the seeds' plane (step 3): mask over ``h`` ``(n,)``, location, sigma.
+
+    ``before`` ``(n,)`` is the height of the surface before at each point, ``far`` where there
+    was none to compare with.
+    """
+    face = np.zeros(len(h), dtype=bool)
+    for _ in range(max_rounds):
+        updated = (np.abs(h - location) <= _half_width(sigma)) & ((before >= location) | far)
+        if not updated.any() or np.array_equal(updated, face):
+            break
+        face = updated
+        centre = float(np.median(h[face]))
+        sigma = 1.4826 * float(np.median(np.abs(h[face] - centre)))
+        location = float(np.mean(h[face]))
+    return face, location, sigma
 
 
 def _density_peak(h: FloatArray, lo: float, hi: float) -> float:
@@ -322,12 +285,3 @@ def _cell_area(uv: FloatArray) -> float:
     cells = np.floor(uv / AREA_CELL_MM).astype(np.int64)
     _, counts = np.unique(cells, axis=0, return_counts=True)
     return float(np.count_nonzero(counts >= AREA_CELL_POINTS)) * AREA_CELL_MM**2
-
-
-def _cloud(points: Cloud, name: str) -> Cloud:
-    pts = np.asarray(points, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise ValueError(f"{name} must be (N, 3), got {pts.shape}")
-    if not np.isfinite(pts).all():
-        raise ValueError(f"{name} has non-finite coordinates")
-    return pts

@@ -23,6 +23,12 @@ correspondence distance (``ICP_STAGES_MM``), with a Tukey robust kernel.
   that slip under the margin (a cut deeper than ``UNTOUCHED_MARGIN_MM``) get small or
   zero weight instead of pulling the fit.
 
+Late in a session the untouched surface can shrink to faces that do not hold the pose: the fit
+slides along them, fitness and rmse unchanged. Its normal equations tell (``Registration.
+constraint``, :mod:`pipeline.perception.constraint`); ``fallback`` takes the pose along the weak
+directions from an earlier scan of the same clamping (:mod:`pipeline.perception.steps`: the
+session's previous registered scan).
+
 Pure: meshes and arrays in, arrays out; nothing here reads files or logs.
 """
 
@@ -36,6 +42,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from pipeline.geometry.gcm import cut_heights
+from pipeline.perception.constraint import PoseConstraint, refit_strong, scan_constraint
 from pipeline.types import Actions, BoolArray, Cloud, FloatArray, IntArray
 
 REFERENCE_POINTS = 50_000
@@ -137,6 +144,11 @@ class Registration:
         Largest displacement of a scan point under ``transform``.
     correction_deg : float
         Rotation angle of ``transform``.
+    constraint : PoseConstraint
+        The point-to-plane normal equations at the fit's solution: ``constraint.degenerate``
+        where the untouched surface does not hold the pose.
+    fallback_directions : int
+        Weak directions whose pose was taken from ``register_scan``'s ``fallback`` (0: none).
     """
 
     transform: FloatArray
@@ -147,6 +159,8 @@ class Registration:
     n_reference: int
     correction_mm: float
     correction_deg: float
+    constraint: PoseConstraint
+    fallback_directions: int = 0
 
 
 class ReferenceSurface:
@@ -224,6 +238,7 @@ def register_scan(
     margin_mm: float = UNTOUCHED_MARGIN_MM,
     max_iterations: int = ICP_MAX_ITERATIONS,
     stages_mm: tuple[float, ...] = ICP_STAGES_MM,
+    fallback: FloatArray | None = None,
 ) -> Registration:
     """Register a scan onto the initial CAD surface, on the surface no cut can have touched.
 
@@ -242,6 +257,12 @@ def register_scan(
         ICP iterations per stage at most.
     stages_mm : tuple of float
         Maximum correspondence distances, coarse to fine.
+    fallback : (4, 4) float, optional
+        The transform of an earlier scan of the same clamping. Where the fit is degenerate
+        (``constraint.degenerate``) the pose along its weak directions is then taken from it
+        and the fit redone along the others from there (:func:`pipeline.perception.constraint.
+        refit_strong`; ``fallback_directions`` says how many); without it a degenerate fit is
+        returned as ICP left it, flagged.
 
     Returns
     -------
@@ -252,7 +273,8 @@ def register_scan(
     ValueError
         Too few untouched points, or the fit diverged (a correction beyond
         ``MAX_CORRECTION_MM`` / ``MAX_CORRECTION_DEG``, fitness under ``MIN_FITNESS`` or rmse
-        over ``MAX_RMSE_MM``). The message is one line.
+        over ``MAX_RMSE_MM``; it names the degeneracy of a degenerate fit without a
+        ``fallback``). The message is one line.
     """
     scan = _cloud(scan_mm, "scan_mm")
     if not stages_mm or max_iterations < 1:
@@ -277,11 +299,56 @@ def register_scan(
         points = source if i + 1 == len(stages_mm) else coarse
         result = reg.registration_icp(points, target, distance, transform, estimation, criteria)
         transform = np.array(result.transformation, dtype=np.float64)
+    stages = tuple((d, max(TUKEY_FRACTION * d, TUKEY_MIN_MM)) for d in stages_mm)
+    constraint = _constraint(scan[used], transform, reference, ref_used, stages[-1])
+    if not constraint.degenerate:
+        return _finish(scan, transform, used, reference, ref_used, stages_mm[-1], constraint, 0)
+    if fallback is None:
+        try:
+            return _finish(scan, transform, used, reference, ref_used, stages_mm[-1], constraint, 0)
+        except ValueError as exc:
+            raise ValueError(f"{exc}; the fit is degenerate ({constraint.describe()})") from None
+    transform = refit_strong(
+        scan[used], reference.points, reference.normals, reference.tree, ref_used,
+        np.asarray(fallback, dtype=np.float64), constraint, stages, max_iterations,
+    )  # fmt: skip
+    return _finish(scan, transform, used, reference, ref_used, stages_mm[-1], constraint, constraint.n_weak)
+
+
+def _constraint(
+    points: Cloud,
+    transform: FloatArray,
+    reference: ReferenceSurface,
+    ref_used: BoolArray,
+    stage: tuple[float, float],
+) -> PoseConstraint:
+    """The normal equations of the fit of the untouched scan points ``(n, 3)`` by ``transform``
+    (:func:`pipeline.perception.constraint.scan_constraint`, the last ``stage``'s reach and
+    kernel). A fit that slid far off (an exactly singular system can send it metres away) is
+    judged at the pose the scan came in."""
+    moved = points @ transform[:3, :3].T + transform[:3, 3]
+    if not np.max(np.linalg.norm(moved - points, axis=1)) <= MAX_CORRECTION_MM:
+        moved = points
+    return scan_constraint(moved, reference.points, reference.normals, reference.tree, ref_used, *stage)
+
+
+def _finish(
+    scan: Cloud,
+    transform: FloatArray,
+    used: BoolArray,
+    reference: ReferenceSurface,
+    ref_used: BoolArray,
+    reach_mm: float,
+    constraint: PoseConstraint,
+    fallback_directions: int,
+) -> Registration:
+    """The registration of ``scan`` ``(N, 3)`` by ``transform``, checked (``reach_mm``: the last
+    stage's correspondence distance)."""
     rotation, shift = transform[:3, :3], transform[:3, 3]
     registered = scan @ rotation.T + shift
     correction_mm = float(np.max(np.linalg.norm(registered - scan, axis=1)))
     correction_deg = float(np.rad2deg(np.arccos(np.clip((np.trace(rotation) - 1.0) / 2.0, -1.0, 1.0))))
-    rmse, fitness = _fit_quality(registered[used], reference, ref_used, stages_mm[-1])
+    rmse, fitness = _fit_quality(registered[used], reference, ref_used, reach_mm)
     if correction_mm > MAX_CORRECTION_MM or correction_deg > MAX_CORRECTION_DEG:
         raise ValueError(
             f"registration diverged: a correction of {correction_mm:.2f} mm and {correction_deg:.2f} deg "
@@ -293,16 +360,19 @@ def register_scan(
             f"{rmse:.3f} mm (at most {MAX_RMSE_MM})"
         )
     registered.flags.writeable = False
+    transform = np.array(transform, dtype=np.float64)
     transform.flags.writeable = False
     return Registration(
         transform=transform,
         points=registered,
         rmse_mm=rmse,
         fitness=fitness,
-        n_used=n_used,
-        n_reference=n_ref,
+        n_used=int(used.sum()),
+        n_reference=int(ref_used.sum()),
         correction_mm=correction_mm,
         correction_deg=correction_deg,
+        constraint=constraint,
+        fallback_directions=fallback_directions,
     )
 
 

@@ -23,7 +23,7 @@ import pandas as pd
 
 from pipeline.geometry import action_to_plane, removal_features
 from pipeline.io.recording import CommandMsg, ScanMsg, Session
-from pipeline.perception.planefit import fit_cut_plane
+from pipeline.perception.planefit import MIN_CUT_FACE_POINTS, SmallFace, fit_cut_plane
 from pipeline.perception.registration import ReferenceSurface, register_scan
 from pipeline.perception.state import state_from_scan
 from pipeline.types import FloatArray
@@ -50,7 +50,8 @@ class IngestSettings:
     """How a reader interprets a session (params.yaml section ``recording``, less the topics)."""
 
     frame_id: str = "workpiece"
-    """The frame every scan and command must be in."""
+    """The frame every scan and command must be in, once the bag's tf tree (if any) has carried
+    them there (:func:`pipeline.io.bags.read_session` with the same ``frame_id``)."""
     force_limit_n: float = 45.0
     """A step whose peak normal force exceeds this was stopped, where a session has no
     protective-stop topic."""
@@ -75,16 +76,38 @@ class RawStep:
     window_ns: tuple[int, int]
     """``[start, end)`` of the step."""
     peak_force_n: float
-    """Peak ``|F.n|`` of the wrench samples in the window (0 without samples)."""
+    """Peak ``|F.n|`` of the wrench samples in the window (0 without samples), the forces in the
+    reader's frame (the bag's tf tree has rotated them there), ``n`` the commanded normal."""
     stop_marked: bool
-    """A protective-stop message with ``data: true`` falls in the window."""
+    """A ``Bool`` protective-stop message with ``data: true`` falls in the window, or a
+    ``SafetyMode`` topic says ``PROTECTIVE_STOP`` at any moment of it."""
+    problem: str = ""
+    """Empty, or why the tf tree could not place the step's command, its scan before or after, or
+    a wrench sample of its window (naming the frame and the stamp): the step is unusable."""
 
 
 def peak_normal_force(forces: FloatArray, normal: FloatArray) -> float:
-    """Peak ``|F.n|`` over wrench samples ``(M, 3)`` (0 for none), N."""
-    if len(forces) == 0:
+    """Peak ``|F.n|`` over wrench samples ``(M, 3)`` (0 for none), N; samples with a NaN force
+    (the tf tree could not rotate them) are left out."""
+    f = np.asarray(forces, dtype=np.float64).reshape(-1, 3)
+    f = f[np.isfinite(f).all(axis=1)]
+    if len(f) == 0:
         return 0.0
-    return float(np.abs(np.asarray(forces, dtype=np.float64) @ normal).max())
+    return float(np.abs(f @ np.asarray(normal, dtype=np.float64)).max())
+
+
+def _tf_problem(session: Session, cmd: CommandMsg, before: int | None, after: int | None,
+                window: tuple[int, int]) -> str:  # fmt: skip
+    """The first thing of a step the tf tree could not place, as one line (or "")."""
+    if cmd.tf_problem:
+        return f"command {cmd.tf_problem}"
+    for label, idx in (("scan before", before), ("scan after", after)):
+        if idx is not None and session.scans[idx].tf_problem:
+            return f"{label} {session.scans[idx].tf_problem}"
+    for stamp, why in session.wrench_problems:
+        if window[0] <= stamp < window[1]:
+            return f"wrench {why}"
+    return ""
 
 
 def segment_steps(session: Session) -> list[RawStep]:
@@ -92,10 +115,14 @@ def segment_steps(session: Session) -> list[RawStep]:
 
     A step runs from one command to the next (the last to the end of the session); its scan
     before is the last scan before its command, its scan after the first scan after its
-    command and before the next one.
+    command and before the next one. All on log time (the session's ``stamp_ns``). It was
+    interrupted when a ``Bool`` stop with ``data: true`` falls in it, or a ``SafetyMode`` stop span
+    ``[s, e)`` overlaps it (``s < end`` and ``e > start``): a stop that begins in step k and lasts
+    past the next command interrupts step k + 1 too.
     """
     scan_t = np.array([s.stamp_ns for s in session.scans], dtype=np.int64)
     stops = np.asarray(session.stop_stamps_ns, dtype=np.int64)
+    spans = np.asarray(session.stop_intervals_ns, dtype=np.int64).reshape(-1, 2)
     wrench_t = np.asarray(session.wrench_stamps_ns, dtype=np.int64)
     commands = sorted(session.commands, key=lambda c: c.stamp_ns)
     steps = []
@@ -106,15 +133,20 @@ def segment_steps(session: Session) -> list[RawStep]:
         after_idx = np.flatnonzero((scan_t > start) & (scan_t < end))
         in_window = (wrench_t >= start) & (wrench_t < end)
         normal = action_to_plane(np.nan_to_num(cmd.action))[0]
+        before = int(before_idx[-1]) if before_idx.size else None
+        after = int(after_idx[0]) if after_idx.size else None
+        marked = ((stops >= start) & (stops < end)).any()
+        marked |= ((spans[:, 0] < end) & (spans[:, 1] > start)).any()
         steps.append(
             RawStep(
                 index=i + 1,
                 command=cmd,
-                before=int(before_idx[-1]) if before_idx.size else None,
-                after=int(after_idx[0]) if after_idx.size else None,
+                before=before,
+                after=after,
                 window_ns=(start, end),
                 peak_force_n=peak_normal_force(np.asarray(session.forces_n)[in_window], normal),
-                stop_marked=bool(((stops >= start) & (stops < end)).any()),
+                stop_marked=bool(marked),
+                problem=_tf_problem(session, cmd, before, after, (start, end)),
             )
         )
     return steps
@@ -122,12 +154,17 @@ def segment_steps(session: Session) -> list[RawStep]:
 
 @dataclass
 class _ScanView:
-    """A scan once registered: its registered points and state, or why it is unusable."""
+    """A scan once registered: its registered points, state and transform, or why it is unusable.
+
+    ``note`` says, for a usable scan, that its registration was degenerate and took its pose
+    along the weak directions from an earlier scan (:meth:`_Registrar.previous`)."""
 
     points: FloatArray | None
     state: FloatArray | None
     rmse_mm: float
     problem: str
+    transform: FloatArray | None = None
+    note: str = ""
 
 
 def _scan_problem(scan: ScanMsg, settings: IngestSettings) -> str:
@@ -172,13 +209,40 @@ class _Registrar:
         if not problem and scan.points_mm is not None:
             earlier = self.cmd_a[(self.cmd_t < scan.stamp_ns) & np.isfinite(self.cmd_a).all(axis=1)]
             try:
-                reg = register_scan(scan.points_mm, self.reference, earlier)
+                prior = self.previous(index)
+                fallback = None if prior is None else prior[1]
+                reg = register_scan(scan.points_mm, self.reference, earlier, fallback=fallback)
+                note = ""
+                if reg.constraint.degenerate and prior is None:
+                    raise ValueError(
+                        f"degenerate ({reg.constraint.describe()}) and no earlier scan of the session "
+                        "registered to fall back on"
+                    )
+                if reg.constraint.degenerate and prior is not None:
+                    note = (
+                        f"registration degenerate ({reg.constraint.describe()}): {reg.fallback_directions} "
+                        f"of 6 directions from the pose of the session's scan {prior[0] + 1}"
+                    )
                 state = state_from_scan(reg.points, self.settings.state_points)
-                view = _ScanView(reg.points, state, float(reg.rmse_mm), "")
+                view = _ScanView(reg.points, state, float(reg.rmse_mm), "", reg.transform, note)
             except ValueError as exc:
                 view = _ScanView(None, None, float("nan"), f"registration failed ({exc})")
         self.cache[index] = view
         return view
+
+    def previous(self, index: int) -> tuple[int, FloatArray] | None:
+        """The latest scan before scan ``index`` that registered, and its transform: where the
+        untouched surface no longer holds the pose, the pose along the free directions is taken
+        from it (one clamping: the calibration error a registration undoes is the same for every
+        scan of a session, bar the robot's repeatability). Registers the earlier scans in order,
+        each with its own predecessors at hand."""
+        for j in range(index):
+            self.view(j)
+        for j in range(index - 1, -1, -1):
+            transform = self.cache[j].transform
+            if transform is not None:
+                return j, transform
+        return None
 
 
 def _empty_row(session: str, step: RawStep) -> dict[str, object]:
@@ -198,7 +262,7 @@ def _derive(step: RawStep, reg: _Registrar, session: Session, settings: IngestSe
     row["stamp_s"] = (step.command.stamp_ns - t0) * 1e-9
     stopped = step.stop_marked if session.has_stop_topic else step.peak_force_n > settings.force_limit_n
     row["protective_stop"] = bool(stopped)
-    problem = _command_problem(step.command, settings)
+    problem = step.problem or _command_problem(step.command, settings)
     if not problem and step.before is None:
         problem = "no scan before the step"
     if not problem and step.after is None:
@@ -218,14 +282,24 @@ def _derive(step: RawStep, reg: _Registrar, session: Session, settings: IngestSe
         v_geom_mm=features[0], w_mm=features[1], h_mm=features[2], d_mm=features[3],
         contact=bool(features[0] > 0.0), registration_rmse_mm=after.rmse_mm,
     )  # fmt: skip
+    # A registration that fell back on an earlier scan's pose keeps the step usable, noted.
+    notes = [f"scan {side} {view.note}" for side, view in (("before", before), ("after", after)) if view.note]
+    row["problem"] = "; ".join(notes)
     if stopped:
         row["usable"] = True
         return row
     assert before.points is not None
     fit = fit_cut_plane(after.points, before.points, action)
+    if isinstance(fit, SmallFace):
+        # A face is there but too small to fit (RECORDING.md, Steps): named, never dropped silently.
+        row["cut_face_points"] = fit.n_points
+        reason = f"cut face has {fit.n_points} points (needs {MIN_CUT_FACE_POINTS})"
+        row["problem"] = "; ".join([reason, *notes])
+        return row
     if fit is None:
         if features[0] > 0.0:
-            row["problem"] = "no cut face found though the commanded plane reaches the scanned surface"
+            reason = "no cut face found though the commanded plane reaches the scanned surface"
+            row["problem"] = "; ".join([reason, *notes])
             return row
         # The plane touched nothing: no contact, no force, no deviation (SPEC.md, the simulator).
         row.update(z_actual_mm=action[2], deviation_mm=0.0, usable=True)

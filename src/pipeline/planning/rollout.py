@@ -27,9 +27,9 @@ when present, else fast.
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
-import torch
 from scipy.spatial import cKDTree
 
 from pipeline.geometry import kernels
@@ -141,6 +141,28 @@ def _finite_max_abs(values: FloatArray) -> float:
     return float(finite.max()) if finite.size else 0.0
 
 
+def _cuda_available() -> bool:
+    """Whether torch sees a CUDA device, for ``backend="auto"``. A CPU build of torch (the one
+    pinned here: ``torch/version.py`` says ``cuda = None``) cannot, so that is read from the file
+    and torch is not imported (about 2 s on 2 cores); any other build is asked."""
+    import importlib.util
+    import re
+    from pathlib import Path
+
+    spec = importlib.util.find_spec("torch")
+    if spec is None or not spec.submodule_search_locations:
+        return False
+    version = Path(next(iter(spec.submodule_search_locations))) / "version.py"
+    try:
+        if re.search(r"^cuda\b[^=]*=\s*None\s*$", version.read_text(encoding="utf-8"), re.MULTILINE):
+            return False
+    except OSError:
+        pass
+    import torch
+
+    return bool(torch.cuda.is_available())
+
+
 class RolloutEvaluator:
     """Rolls candidate sequences through the CSAM towards one target and scores them.
 
@@ -181,14 +203,23 @@ class RolloutEvaluator:
         self.penalties = Penalties(float(overcut_penalty), float(stop_price), stop_cost)
         self.overcut_target = None if overcut_target is None else _hull_vertices(overcut_target)
         self.target_hull = _hull_vertices(self.target)
-        cuda = torch.cuda.is_available()
-        self.device = torch.device(device or ("cuda" if cuda else "cpu"))
-        self.backend = ("torch" if self.device.type == "cuda" else "fast") if backend == "auto" else backend
+        if backend == "auto":
+            cuda = (device or "").startswith("cuda") or (device is None and _cuda_available())
+            backend = "torch" if cuda else "fast"
+        self.backend = backend
+        self._device = device
         self.spacing = _median_spacing(self.target)
         self.cell = GRID_CELL_FACTOR * self.spacing
         self._index: kernels.TargetIndex | None = None
         self._covered: tuple[FloatArray, FloatArray] | None = None
         self._workspace: kernels.RolloutBuffers | None = None
+
+    @property
+    def device(self) -> Any:
+        """The torch device of the torch backend (default: CUDA when available, else CPU)."""
+        import torch
+
+        return torch.device(self._device or ("cuda" if torch.cuda.is_available() else "cpu"))
 
     def evaluate(
         self,

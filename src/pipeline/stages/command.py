@@ -12,20 +12,25 @@ from typing import Any, TypeVar
 
 import typer
 
+from pipeline.console import one_line
 from pipeline.errors import InputError
 
 F = TypeVar("F", bound=Callable[..., Any])
 
 
 def fail_cleanly(fn: F) -> F:
-    """Turn an :class:`InputError` raised by a command into one line and exit status 2."""
+    """Turn an :class:`InputError` raised by a command into one line and exit status 2.
+
+    The line is printed as is on stderr (not through rich: never wrapped, whatever the terminal's
+    width, no markup), its line breaks collapsed.
+    """
 
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
             return fn(*args, **kwargs)
         except InputError as exc:
-            print(f"error: {exc}", file=sys.stderr)
+            print(f"error: {one_line(str(exc))}", file=sys.stderr, flush=True)
             raise typer.Exit(code=2) from None
 
     return wrapper  # type: ignore[return-value]

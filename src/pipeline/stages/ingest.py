@@ -7,9 +7,12 @@ summary (steps, usable, stops, deviation statistics) printed and written beside 
 With ``--truth`` (the side files ``grind record`` writes) the summary also gives the
 recovered deviation's error and whether every protective stop was found.
 
-A bag that cannot be read at all is named with its problem in one line and skipped; the bad
-steps of a partly bad bag are kept with ``usable = false`` and their ``problem``. The exit
-status is non-zero when nothing usable remains.
+A path may be a bag, the files of a split session, or a folder of sessions (a folder without
+``metadata.yaml`` holding ``.bag`` files or ROS 2 bag folders, read in name order). A bag that
+cannot be read at all is named with its problem in one line and skipped (where it is the only
+session, that line is the whole output, and the exit status 2); the bad steps of a partly bad bag
+are kept with ``usable = false`` and their ``problem``. Every error and problem is one line, never
+wrapped. The exit status is non-zero when nothing usable remains.
 """
 
 from __future__ import annotations
@@ -23,10 +26,9 @@ import typer
 from rich.progress import TaskID
 
 from pipeline.config import load_section
-from pipeline.console import console, progress
+from pipeline.console import console, line, progress
 from pipeline.errors import InputError
 from pipeline.io.atomic import atomic_path, write_json_atomic
-from pipeline.io.bags import read_session
 from pipeline.io.object_meshes import load_object_meshes
 from pipeline.io.sessions import group_sessions
 from pipeline.perception.recording_config import RecordingConfig
@@ -67,7 +69,7 @@ def accuracy(table: pd.DataFrame, truth: dict[str, pd.DataFrame]) -> dict[str, A
         if session not in truth:
             continue
         ref = truth[str(session)].set_index("step")
-        joined = steps.join(ref[["deviation_mm", "protective_stop"]], on="step", rsuffix="_true")
+        joined = steps.join(ref[["deviation_mm", "protective_stop"]].add_suffix("_true"), on="step")
         true_stop = joined["protective_stop_true"].astype(bool)
         stops_true += int(true_stop.sum())
         stops_found += int((true_stop & joined["protective_stop"].astype(bool)).sum())
@@ -101,8 +103,8 @@ def _print_summary(summary: dict[str, Any], out: Path) -> None:
             f"ingest: deviation {dev['mean']:+.3f} ± {dev['std']:.3f} mm "
             f"(min {dev['min']:+.3f}, max {dev['max']:+.3f})"
         )
-    for line in summary["problems"]:
-        console.print(f"ingest: unusable: {line}")
+    for problem in summary["problems"]:
+        line(f"ingest: unusable: {problem}")
     acc = summary.get("accuracy")
     if acc:
         e = acc["deviation_abs_error_mm"]
@@ -117,7 +119,9 @@ def _print_summary(summary: dict[str, Any], out: Path) -> None:
 @fail_cleanly
 @records_time("ingest")
 def command(
-    bags: list[Path] = typer.Argument(..., help="Sessions: ROS 1 .bag files or ROS 2 bag folders."),
+    bags: list[Path] = typer.Argument(
+        ..., help="Sessions: ROS 1 .bag files, ROS 2 bag folders, or folders of them (read in name order)."
+    ),
     object_name: str = typer.Option(..., "--object", help="The workpiece's object (params.yaml `objects`)."),
     params: Path = typer.Option(Path("params.yaml"), help="Params file (objects and `recording`)."),
     out: Path = typer.Option(Path("data/ingest/steps.parquet"), help="Step table to write (Parquet)."),
@@ -138,12 +142,15 @@ def command(
     truths = read_truth(truth)
     reference = ReferenceSurface(meshes.initial)
     tables, failed = [], 0
+    sessions = group_sessions(bags)
     with progress() as bar:
-        for paths in group_sessions(bags):
+        for paths in sessions:
             try:
-                session = read_session(paths, cfg.topics)
+                session = cfg.read_session(paths)
             except InputError as exc:
-                console.print(f"error: {exc}")
+                if len(sessions) == 1:
+                    raise  # its one line is the whole story
+                line(f"error: {exc}")
                 failed += 1
                 continue
             task = bar.add_task(f"ingest {session.name}", total=max(len(session.commands), 1))
@@ -158,9 +165,9 @@ def command(
     if truths and tables:
         summary["accuracy"] = accuracy(table, truths)
     if not tables or not table["usable"].any():
-        for line in summary.get("problems", []):
-            console.print(f"ingest: unusable: {line}")
-        raise InputError(f"nothing usable in {len(bags)} bag(s): no step table written", bags[0])
+        for problem in summary.get("problems", []):
+            line(f"ingest: unusable: {problem}")
+        raise InputError(f"nothing usable in {len(sessions)} session(s): no step table written", bags[0])
     with atomic_path(out) as tmp:
         table.to_parquet(tmp, index=False)
     write_json_atomic(summary_out or out.with_suffix(".json"), summary)

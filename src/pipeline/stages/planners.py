@@ -1,19 +1,10 @@
 """``grind planners``: the final shape error of each planner against its sample budget K.
 
-Only the planner varies: every run plans with Proposed-GT's deviation model (the simulator's
-true, noise-free one), so a difference is the optimizer's and not the model's. For each
-planner (random shooting, CEM, iCEM, MPPI), depth sampling (``fixed`` z or ``surface``
-depths) and budget K, ``runs`` episodes of T steps on one object; run ``r`` of every
-combination meets the same simulator noise and starts its planner from the same seed (common
-random numbers, so the comparison across K and planners is paired). Each episode builds its
-own MPC, so no optimizer state (iCEM's shifted elites, MPPI's shifted mean) crosses episodes.
-Every combination keeps the ``mpc`` section's cost (stop price, finish rule), so
-``random_shooting@fixed`` is the paper's optimizer and sampling, not the paper's whole
-planner (that is ``make_mpc(..., paper=True)``).
-
-Writes ``{planner: {K: {final_shape_error_mean, _std, _ci95, runs, seconds_per_plan_mean,
-finals}}, "settings": {...}}``: the planner's plain name holds its runs under
-``mpc.depth_sampling``, ``<planner>@<sampling>`` those under another sampling.
+Random shooting, CEM, iCEM and MPPI under both depth samplings, all planning with Proposed-GT's
+model so that only the optimizer differs (:mod:`pipeline.algorithms.planner_comparison`). Writes
+``{planner: {K: {final_shape_error_mean, _std, _ci95, runs, seconds_per_plan_mean, finals}},
+"settings": {...}}``: the planner's plain name holds its runs under ``mpc.depth_sampling``,
+``<planner>@<sampling>`` those under another sampling.
 """
 
 from __future__ import annotations
