@@ -2,8 +2,16 @@
 
 from __future__ import annotations
 
+import shutil
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
 import numpy as np
 import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def box_surface(half: float, top: float, n: int, levels: int) -> np.ndarray:
@@ -23,3 +31,24 @@ def box_surface(half: float, top: float, n: int, levels: int) -> np.ndarray:
 def workpiece() -> tuple[np.ndarray, np.ndarray]:
     """A 20 mm box (initial, 369 points) over a 15 mm box of the same footprint (target)."""
     return box_surface(20.0, 20.0, 9, 8), box_surface(20.0, 15.0, 9, 6)
+
+
+@pytest.fixture(scope="session")
+def small_cell_project(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> Callable[[str], tuple[Path, dict[str, Any]]]:
+    """``make(name)``: a scratch project for the cell commands, ``(folder, params)``: the CAD meshes
+    copied, ``params.yaml`` with object A only, D = 512 and K = 64, H = 2 (fast plans)."""
+
+    def make(name: str) -> tuple[Path, dict[str, Any]]:
+        work = tmp_path_factory.mktemp(name)
+        shutil.copytree(ROOT / "data/objects", work / "data/objects")
+        params = yaml.safe_load((ROOT / "params.yaml").read_text())
+        params["objects"] = {"A": params["objects"]["A"]}
+        params["prepare"].update(n_points=512, oversample=8)
+        params["recording"]["state_points"] = 512
+        params["mpc"].update(n_samples=64, horizon=2)
+        (work / "params.yaml").write_text(yaml.safe_dump(params))
+        return work, params
+
+    return make

@@ -9,13 +9,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import shutil
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
 import pytest
-import yaml
 from typer.testing import CliRunner
 
 from pipeline.cli import app
@@ -27,7 +26,6 @@ from pipeline.perception.registration import ReferenceSurface
 from pipeline.perception.steps import IngestSettings, ingest_session
 from pipeline.sim.scanner import ScannerModel, scan_mesh
 
-ROOT = Path(__file__).resolve().parents[1]
 PLAN_KEYS = [
     "roll_deg", "pitch_deg", "z_mm", "predicted_deviation_mm", "predicted_deviation_std_mm",
     "stop_probability", "shape_error_now", "predicted_shape_error", "overcut_safe", "finished",
@@ -42,16 +40,9 @@ def run(*args: str, code: int = 0) -> str:
 
 
 @pytest.fixture(scope="module")
-def cell(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def cell(small_cell_project: Any) -> Path:
     """A scratch project: object A prepared small, sessions recorded into every container, ingested."""
-    work = tmp_path_factory.mktemp("cell")
-    shutil.copytree(ROOT / "data/objects", work / "data/objects")
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
-    params["objects"] = {"A": params["objects"]["A"]}
-    params["prepare"].update(n_points=512, oversample=8)
-    params["recording"]["state_points"] = 512
-    params["mpc"].update(n_samples=64, horizon=2)
-    (work / "params.yaml").write_text(yaml.safe_dump(params))
+    work, _ = small_cell_project("cell")
     mp = pytest.MonkeyPatch()
     mp.chdir(work)
     mp.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{work / 'mlflow.db'}")

@@ -19,7 +19,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import re
-import shutil
 import sqlite3
 from pathlib import Path
 from typing import Any
@@ -39,7 +38,6 @@ from pipeline.io.recording import SAFETY_MODE, CommandMsg, ScanMsg, Session
 from pipeline.io.tf_writer import OPERATOR_RESUME_S, UR_SAFETY_MODE_TOPIC, StepTimes, TfRecording
 from pipeline.sim.scanner import ScannerModel
 
-ROOT = Path(__file__).resolve().parents[1]
 CONTAINERS = {"ros1": "t1.bag", "ros2-sqlite3": "t2", "ros2-mcap": "t3"}
 SEC = 1_000_000_000
 
@@ -360,18 +358,11 @@ def run(*args: str, code: int = 0) -> str:
 
 
 @pytest.fixture(scope="module")
-def recorded(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def recorded(small_cell_project: Any) -> Path:
     """A scratch project (object A prepared small, as tests/test_cell_cli.py): Random sessions and a
     Geometric one (its planes stop) recorded with ``--frames tf`` into every container, plus the v1
     recording of one of them."""
-    work = tmp_path_factory.mktemp("cell-tf")
-    shutil.copytree(ROOT / "data/objects", work / "data/objects")
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
-    params["objects"] = {"A": params["objects"]["A"]}
-    params["prepare"].update(n_points=512, oversample=8)
-    params["recording"]["state_points"] = 512
-    params["mpc"].update(n_samples=64, horizon=2)
-    (work / "params.yaml").write_text(yaml.safe_dump(params))
+    work, params = small_cell_project("cell-tf")
     params["recording"]["stop_topic"] = UR_SAFETY_MODE_TOPIC  # a UR cell's stop topic, for reading v2
     (work / "params-ur.yaml").write_text(yaml.safe_dump(params))
     mp = pytest.MonkeyPatch()

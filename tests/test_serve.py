@@ -13,22 +13,20 @@ from __future__ import annotations
 import http.client
 import json
 import os
-import shutil
 import socket
 import subprocess
 import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
-import yaml
 from typer.testing import CliRunner
 
 from pipeline.cli import app
 
-ROOT = Path(__file__).resolve().parents[1]
 INPUTS = ("V_geom", "w", "h", "d", "roll", "pitch")
 MAX_BODY_MIB = 1.0
 STARTUP_S = 600.0
@@ -104,7 +102,7 @@ def assert_same_plan(answer: dict[str, object], expected: dict[str, object]) -> 
 
 
 @pytest.fixture(scope="module")
-def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, int]]:
+def served(small_cell_project: Any) -> Iterator[tuple[Path, int]]:
     """A scratch project with a scan and a bag under ``data/``, and ``grind serve`` running on it."""
     import trimesh
 
@@ -114,14 +112,7 @@ def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, int
     from pipeline.io.recording import CommandMsg, ScanMsg, Session
     from pipeline.sim.scanner import ScannerModel, scan_mesh
 
-    work = tmp_path_factory.mktemp("serve")
-    shutil.copytree(ROOT / "data/objects", work / "data/objects")
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
-    params["objects"] = {"A": params["objects"]["A"]}
-    params["prepare"].update(n_points=512, oversample=8)
-    params["recording"]["state_points"] = 512
-    params["mpc"].update(n_samples=64, horizon=2)
-    (work / "params.yaml").write_text(yaml.safe_dump(params))
+    work, _ = small_cell_project("serve")
     mp = pytest.MonkeyPatch()
     mp.chdir(work)
     proc = None

@@ -43,6 +43,7 @@ from scipy.spatial import cKDTree
 
 from pipeline.geometry.gcm import cut_heights
 from pipeline.perception.constraint import PoseConstraint, refit_strong, scan_constraint
+from pipeline.perception.surface_change import cloud_array
 from pipeline.types import Actions, BoolArray, Cloud, FloatArray, IntArray
 
 REFERENCE_POINTS = 50_000
@@ -222,7 +223,7 @@ def untouched_mask(points: Cloud, commanded: Actions, margin_mm: float = UNTOUCH
     mask : (N,) bool
         ``n.p < z - margin_mm`` for every commanded plane.
     """
-    pts = _cloud(points, "points")
+    pts = cloud_array(points, "points")
     cmds = np.asarray(commanded, dtype=np.float64).reshape(-1, 3)
     if len(cmds) == 0:
         return np.ones(len(pts), dtype=bool)
@@ -276,7 +277,7 @@ def register_scan(
         over ``MAX_RMSE_MM``; it names the degeneracy of a degenerate fit without a
         ``fallback``). The message is one line.
     """
-    scan = _cloud(scan_mm, "scan_mm")
+    scan = cloud_array(scan_mm, "scan_mm")
     if not stages_mm or max_iterations < 1:
         raise ValueError("need at least one ICP stage and one iteration")
     used = untouched_mask(scan, commanded_so_far, margin_mm)
@@ -388,12 +389,3 @@ def _fit_quality(
     q = idx[found]
     residual = np.einsum("ij,ij->i", points[found] - reference.points[q], reference.normals[q])
     return float(np.sqrt(np.mean(residual**2))), float(found.mean())
-
-
-def _cloud(points: Cloud, name: str) -> Cloud:
-    pts = np.asarray(points, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise ValueError(f"{name} must be (N, 3), got {pts.shape}")
-    if not np.isfinite(pts).all():
-        raise ValueError(f"{name} has non-finite coordinates")
-    return pts

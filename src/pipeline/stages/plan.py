@@ -18,11 +18,8 @@ from pathlib import Path
 
 import typer
 
-from pipeline.algorithms.plan_service import load_model
 from pipeline.console import console
 from pipeline.stages.command import fail_cleanly
-
-__all__ = ["command", "load_model"]  # load_model: `grind record` loads its CSDM with it
 
 
 @fail_cleanly

@@ -151,7 +151,7 @@ def command(
 
 
 def _load_model(uri: str | None) -> CSDM:
-    from pipeline.stages.plan import load_model
+    from pipeline.algorithms.plan_service import load_model
 
     assert uri is not None
     return load_model(uri)
