@@ -66,19 +66,15 @@ stages:
           cache: false
 
   mbrl:
-    matrix:
-      seed: ${mbrl.seeds}
-      alpha: ${mbrl.alphas}
+    # Every (seed, alpha) of mbrl.seeds x mbrl.alphas, the runs fanned out over the executor
+    # (compute); {tag} (seed0-alpha3.0) and {seed} are filled per run.
     cmd: >-
-      grind mbrl --params params.yaml --clouds-dir data/clouds
-      --data data/collect/seed${item.seed}.parquet --seed ${item.seed} --alpha ${item.alpha}
-      --out-dir models/csdm/${collect.object}/seed${item.seed}-alpha${item.alpha}
-      --curve reports/mbrl/seed${item.seed}-alpha${item.alpha}.json
-      --headline reports/headline/mbrl/seed${item.seed}-alpha${item.alpha}.json
-      --timing reports/timings/mbrl-seed${item.seed}-alpha${item.alpha}.json
+      grind mbrl --params params.yaml --clouds-dir data/clouds --data data/collect/seed{seed}.parquet
+      --out-dir models/csdm/${collect.object}/{tag} --curve reports/mbrl/{tag}.json
+      --headline reports/headline/mbrl/{tag}.json --timing reports/timings/mbrl.json
     deps:
       - data/clouds
-      - data/collect/seed${item.seed}.parquet
+      - data/collect
       - src/pipeline/algorithms
       - src/pipeline/geometry
       - src/pipeline/io
@@ -89,6 +85,7 @@ stages:
       - src/pipeline/stages/__init__.py
       - src/pipeline/stages/command.py
       - src/pipeline/stages/mbrl.py
+      - src/pipeline/stages/run_paths.py
       - src/pipeline/__init__.py
       - src/pipeline/cli.py
       - src/pipeline/config.py
@@ -101,36 +98,35 @@ stages:
       - src/pipeline/types.py
     params:
       - collect.object
+      - mbrl.seeds
+      - mbrl.alphas
       - mbrl.n_episodes
       - mbrl.steps
       - mpc
       - csdm
       - sim
     outs:
-      - models/csdm/${collect.object}/seed${item.seed}-alpha${item.alpha}
-      - reports/timings/mbrl-seed${item.seed}-alpha${item.alpha}.json:
+      - models/csdm/${collect.object}
+      - reports/timings/mbrl.json:
           cache: false
-      - reports/mbrl/seed${item.seed}-alpha${item.alpha}.json:
+      - reports/mbrl:
           cache: false
     metrics:
-      - reports/headline/mbrl/seed${item.seed}-alpha${item.alpha}.json:
+      - reports/headline/mbrl:
           cache: false
 
   mbrl-paper:
     # The paper's method learned by the paper's planner (Proposed-paper): episodes planned by random
     # shooting over the fixed z range with the paper's cost, the first plane executed, no stop model.
-    matrix:
-      seed: ${mbrl.seeds}
+    # Every seed of mbrl.seeds at evaluate's alpha, fanned out as mbrl's.
     cmd: >-
-      grind mbrl --params params.yaml --clouds-dir data/clouds
-      --data data/collect/seed${item.seed}.parquet --seed ${item.seed} --alpha ${evaluate.alpha}
-      --out-dir models/csdm-paper/${collect.object}/seed${item.seed}-alpha${evaluate.alpha}
-      --curve reports/mbrl-paper/seed${item.seed}-alpha${evaluate.alpha}.json
-      --headline reports/headline/mbrl-paper/seed${item.seed}-alpha${evaluate.alpha}.json
-      --timing reports/timings/mbrl-paper-seed${item.seed}-alpha${evaluate.alpha}.json --planner paper
+      grind mbrl --params params.yaml --clouds-dir data/clouds --data data/collect/seed{seed}.parquet
+      --alpha ${evaluate.alpha} --planner paper --out-dir models/csdm-paper/${collect.object}/{tag}
+      --curve reports/mbrl-paper/{tag}.json --headline reports/headline/mbrl-paper/{tag}.json
+      --timing reports/timings/mbrl-paper.json
     deps:
       - data/clouds
-      - data/collect/seed${item.seed}.parquet
+      - data/collect
       - src/pipeline/algorithms
       - src/pipeline/geometry
       - src/pipeline/io
@@ -141,6 +137,7 @@ stages:
       - src/pipeline/stages/__init__.py
       - src/pipeline/stages/command.py
       - src/pipeline/stages/mbrl.py
+      - src/pipeline/stages/run_paths.py
       - src/pipeline/__init__.py
       - src/pipeline/cli.py
       - src/pipeline/config.py
@@ -154,19 +151,20 @@ stages:
     params:
       - collect.object
       - evaluate.alpha
+      - mbrl.seeds
       - mbrl.n_episodes
       - mbrl.steps
       - mpc
       - csdm
       - sim
     outs:
-      - models/csdm-paper/${collect.object}/seed${item.seed}-alpha${evaluate.alpha}
-      - reports/timings/mbrl-paper-seed${item.seed}-alpha${evaluate.alpha}.json:
+      - models/csdm-paper/${collect.object}
+      - reports/timings/mbrl-paper.json:
           cache: false
-      - reports/mbrl-paper/seed${item.seed}-alpha${evaluate.alpha}.json:
+      - reports/mbrl-paper:
           cache: false
     metrics:
-      - reports/headline/mbrl-paper/seed${item.seed}-alpha${evaluate.alpha}.json:
+      - reports/headline/mbrl-paper:
           cache: false
 
   evaluate:
@@ -598,13 +596,12 @@ stages:
             cache: false
 
   # The paper's robot experiment on the virtual robot cell: every session a bag, ingested.
+  # The seeds are independent runs of the executor (compute): {seed} and {tag} are filled per run.
   robot-collect:
-    matrix:
-      seed: ${robot.seeds}
     cmd: >-
-      grind robot-collect --params params.yaml --clouds-dir data/clouds --seed ${item.seed}
-      --bags-dir data/robot/collect/seed${item.seed} --out data/robot/collect/seed${item.seed}.parquet
-      --timing reports/timings/robot-collect-seed${item.seed}.json
+      grind robot-collect --params params.yaml --clouds-dir data/clouds
+      --bags-dir data/robot/collect/seed{seed} --out data/robot/collect/seed{seed}.parquet
+      --timing reports/timings/robot-collect.json
     deps:
       - data/clouds
       - src/pipeline/algorithms
@@ -618,6 +615,7 @@ stages:
       - src/pipeline/stages/__init__.py
       - src/pipeline/stages/command.py
       - src/pipeline/stages/robot_collect.py
+      - src/pipeline/stages/run_paths.py
       - src/pipeline/__init__.py
       - src/pipeline/cli.py
       - src/pipeline/config.py
@@ -637,25 +635,21 @@ stages:
       - scanner
       - mpc
     outs:
-      - data/robot/collect/seed${item.seed}
-      - data/robot/collect/seed${item.seed}.parquet
-      - reports/timings/robot-collect-seed${item.seed}.json:
+      - data/robot/collect
+      - reports/timings/robot-collect.json:
           cache: false
 
+  # Every chain robot.methods evaluates (6in: Proposed, 2in: Proposed-2in, paper-6in: Proposed-paper,
+  # learned with the paper's planner) for every seed, the runs fanned out over the executor.
   robot-mbrl:
-    matrix:
-      seed: ${robot.seeds}
-      inputs: [6in, 2in]
     cmd: >-
-      grind robot-mbrl --params params.yaml --clouds-dir data/clouds --seed ${item.seed} --inputs ${item.inputs}
-      --data data/robot/collect/seed${item.seed}.parquet --bags-dir data/robot/mbrl/${item.inputs}-seed${item.seed}
-      --out-dir models/robot/${robot.object}/${item.inputs}-seed${item.seed}
-      --curve reports/robot/mbrl/${item.inputs}-seed${item.seed}.json
-      --headline reports/headline/robot-mbrl/${item.inputs}-seed${item.seed}.json
-      --timing reports/timings/robot-mbrl-${item.inputs}-seed${item.seed}.json
+      grind robot-mbrl --params params.yaml --clouds-dir data/clouds
+      --data data/robot/collect/seed{seed}.parquet --bags-dir data/robot/mbrl/{tag}
+      --out-dir models/robot/${robot.object}/{tag} --curve reports/robot/mbrl/{tag}.json
+      --headline reports/headline/robot-mbrl/{tag}.json --timing reports/timings/robot-mbrl.json
     deps:
       - data/clouds
-      - data/robot/collect/seed${item.seed}.parquet
+      - data/robot/collect
       - src/pipeline/algorithms
       - src/pipeline/geometry
       - src/pipeline/io
@@ -667,6 +661,7 @@ stages:
       - src/pipeline/stages/__init__.py
       - src/pipeline/stages/command.py
       - src/pipeline/stages/robot_mbrl.py
+      - src/pipeline/stages/run_paths.py
       - src/pipeline/stages/train.py
       - src/pipeline/__init__.py
       - src/pipeline/cli.py
@@ -688,70 +683,14 @@ stages:
       - mpc
       - csdm
     outs:
-      - data/robot/mbrl/${item.inputs}-seed${item.seed}
-      - models/robot/${robot.object}/${item.inputs}-seed${item.seed}
-      - reports/timings/robot-mbrl-${item.inputs}-seed${item.seed}.json:
+      - data/robot/mbrl
+      - models/robot/${robot.object}
+      - reports/timings/robot-mbrl.json:
           cache: false
-      - reports/robot/mbrl/${item.inputs}-seed${item.seed}.json:
-          cache: false
-    metrics:
-      - reports/headline/robot-mbrl/${item.inputs}-seed${item.seed}.json:
-          cache: false
-
-  robot-mbrl-paper:
-    # Proposed-paper's chain on the cell: the six-input CSDM learned by the paper's planner.
-    matrix:
-      seed: ${robot.seeds}
-    cmd: >-
-      grind robot-mbrl --params params.yaml --clouds-dir data/clouds --seed ${item.seed} --inputs 6in --planner paper
-      --data data/robot/collect/seed${item.seed}.parquet --bags-dir data/robot/mbrl/paper-6in-seed${item.seed}
-      --out-dir models/robot/${robot.object}/paper-6in-seed${item.seed}
-      --curve reports/robot/mbrl/paper-6in-seed${item.seed}.json
-      --headline reports/headline/robot-mbrl/paper-6in-seed${item.seed}.json
-      --timing reports/timings/robot-mbrl-paper-6in-seed${item.seed}.json
-    deps:
-      - data/clouds
-      - data/robot/collect/seed${item.seed}.parquet
-      - src/pipeline/algorithms
-      - src/pipeline/geometry
-      - src/pipeline/io
-      - src/pipeline/models
-      - src/pipeline/objects
-      - src/pipeline/perception
-      - src/pipeline/planning
-      - src/pipeline/sim
-      - src/pipeline/stages/__init__.py
-      - src/pipeline/stages/command.py
-      - src/pipeline/stages/robot_mbrl.py
-      - src/pipeline/stages/train.py
-      - src/pipeline/__init__.py
-      - src/pipeline/cli.py
-      - src/pipeline/config.py
-      - src/pipeline/console.py
-      - src/pipeline/constants.py
-      - src/pipeline/errors.py
-      - src/pipeline/executor.py
-      - src/pipeline/run_names.py
-      - src/pipeline/tracking.py
-      - src/pipeline/types.py
-    params:
-      - objects
-      - robot
-      - recording
-      - cell_planning
-      - robot_cell
-      - scanner
-      - mpc
-      - csdm
-    outs:
-      - data/robot/mbrl/paper-6in-seed${item.seed}
-      - models/robot/${robot.object}/paper-6in-seed${item.seed}
-      - reports/timings/robot-mbrl-paper-6in-seed${item.seed}.json:
-          cache: false
-      - reports/robot/mbrl/paper-6in-seed${item.seed}.json:
+      - reports/robot/mbrl:
           cache: false
     metrics:
-      - reports/headline/robot-mbrl/paper-6in-seed${item.seed}.json:
+      - reports/headline/robot-mbrl:
           cache: false
 
   robot-evaluate:

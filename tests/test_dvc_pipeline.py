@@ -70,11 +70,10 @@ def test_repro_makes_every_output(project: tuple[Path, dict[str, str]]) -> None:
     assert "random_shooting@fixed" in planners or "random_shooting" in planners
     assert (work / "reports/report.html").is_file() and (work / "reports/report.md").is_file()
     assert sorted(p.stem for p in (work / "reports/timings").glob("*.json")) == sorted(
-        ["prepare", "collect-seed0", "collect-seed1", "collect-seed2", "mbrl-seed0-alpha3.0",
-         "mbrl-seed1-alpha3.0", "mbrl-seed2-alpha3.0",
-         *(f"mbrl-paper-seed{i}-alpha3.0" for i in range(3)), "evaluate", "generalize-B", "generalize-C",
+        ["prepare", "collect-seed0", "collect-seed1", "collect-seed2", "mbrl", "mbrl-paper",
+         "evaluate", "generalize-B", "generalize-C",
          "planners",
-         "robot-collect-seed0", "robot-mbrl-6in-seed0", "robot-mbrl-2in-seed0", "robot-mbrl-paper-6in-seed0",
+         "robot-collect", "robot-mbrl",
          "robot-evaluate-A",
          "robot-evaluate-B", "sac-train", "directreg-data-DirectReg-S", "directreg-data-DirectReg-M",
          "directreg-train-DirectReg-S", "directreg-train-DirectReg-M", "baselines-A", "baselines-B",
@@ -199,6 +198,33 @@ def test_one_worker_writes_the_bytes_two_workers_wrote(project: tuple[Path, dict
     assert {k: v for k, v in mine.items() if k != "elapsed_s"} == {
         k: v for k, v in theirs.items() if k != "elapsed_s"
     }
+
+
+def test_one_process_learns_what_the_fanned_out_mbrl_stage_learned(
+    project: tuple[Path, dict[str, str]],
+) -> None:
+    """``dvc repro`` ran the MBRL seeds on two worker processes (one thread each); seed 1 alone
+    in one process gives the same learning curve and the same training data."""
+    work, env = project
+    params = yaml.safe_load((work / "params.yaml").read_text(encoding="utf-8"))
+    params["compute"] = {"workers": 1}
+    one = work.parent / f"{work.name}-one-mbrl"
+    one.mkdir()
+    (one / "params.yaml").write_text(yaml.safe_dump(params), encoding="utf-8")
+    env = {**env, "MLFLOW_TRACKING_URI": f"sqlite:///{one / 'mlflow.db'}"}
+    run(
+        [str(BIN / "grind"), "mbrl", "--params", str(one / "params.yaml"), "--seed", "1",
+         "--out-dir", str(one / "models/{tag}"), "--curve", str(one / "{tag}.json")],
+        work, env,
+    )  # fmt: skip
+    tag = f"seed1-alpha{float(params['evaluate']['alpha'])}"
+    mine = json.loads((one / f"{tag}.json").read_text())
+    theirs = json.loads((work / f"reports/mbrl/{tag}.json").read_text())
+    assert mine["learning_curve"] == theirs["learning_curve"]
+    pd.testing.assert_frame_equal(
+        pd.read_parquet(one / f"models/{tag}/data.parquet"),
+        pd.read_parquet(work / f"models/csdm/A/{tag}/data.parquet"),
+    )
 
 
 def test_second_repro_does_nothing(project: tuple[Path, dict[str, str]]) -> None:

@@ -57,8 +57,9 @@ def chains(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, li
 
             mp.setattr(mbrl, "make_mpc", spy)
             invoke(
-                "mbrl", "--seed", "0", "--data", "data/collect/seed0.parquet", "--planner", planner,
-                "--out-dir", f"models/{folder}/A/seed0-alpha3.0", "--curve", f"reports/{planner}.json",
+                "mbrl", "--seed", "0", "--alpha", "3.0", "--data", "data/collect/seed0.parquet",
+                "--planner", planner, "--out-dir", f"models/{folder}/A/seed0-alpha3.0",
+                "--curve", f"reports/{planner}.json",
             )  # fmt: skip
         yield work, built
     finally:

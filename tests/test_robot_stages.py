@@ -61,7 +61,7 @@ def test_a_corrupted_step_vanishes_from_the_training_data_with_its_problem_named
         assert not broken.loc[("session_00", step), "usable"]
         assert "frame 'camera'" in broken.loc[("session_00", step), "problem"]
     run(
-        "robot-mbrl", "--seed", "0", "--inputs", "6in", "--data", "broken.parquet", "--bags-dir", "mbrl-bags",
+        "robot-mbrl", "--seed", "0", "--chain", "6in", "--data", "broken.parquet", "--bags-dir", "mbrl-bags",
         "--out-dir", "models/6in-seed0", "--curve", "curve.json",
     )  # fmt: skip
     data = pd.read_parquet(project / "models/6in-seed0/data.parquet")
@@ -81,7 +81,7 @@ def test_a_corrupted_step_vanishes_from_the_training_data_with_its_problem_named
 def test_the_robot_paper_chain_plans_with_the_papers_planner_and_registers_apart(
     project: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """``grind robot-mbrl --planner paper``: every episode planned by random shooting over the
+    """``grind robot-mbrl --chain paper-6in``: every episode planned by random shooting over the
     fixed z range, no stop term, the first plane executed; its own folder name and model name."""
     import json
 
@@ -97,7 +97,7 @@ def test_the_robot_paper_chain_plans_with_the_papers_planner_and_registers_apart
 
     monkeypatch.setattr(cell_lab, "run_robot_mbrl", spy)
     run(
-        "robot-mbrl", "--seed", "0", "--inputs", "6in", "--planner", "paper", "--data", "collect.parquet",
+        "robot-mbrl", "--seed", "0", "--chain", "paper-6in", "--data", "collect.parquet",
         "--bags-dir", "paper-bags", "--out-dir", "models/paper-6in-seed0", "--curve", "paper-curve.json",
     )  # fmt: skip
     (mpc,) = planners
@@ -141,3 +141,57 @@ def test_robot_evaluate_runs_its_sessions_on_two_workers_with_the_paper_chain(pr
         for m in ("Random", "Geometric", "Proposed", "Proposed-paper")
         for r in (0, 1)
     )
+
+
+def test_robot_mbrl_fans_its_chains_out_over_two_workers_with_the_numbers_of_one_process(
+    project: Path,
+) -> None:
+    """Two chains at once on two worker processes (one thread each), every path a template: the
+    paper chain's learning curve and training data are those it had alone in this process (the
+    test above), and each chain is one MLflow run written by the stage's own process."""
+    import json
+
+    import mlflow
+
+    params = yaml.safe_load((project / "params.yaml").read_text())
+    params["compute"] = {"workers": 2, "threads_per_worker": 1}
+    (project / "fan.yaml").write_text(yaml.safe_dump(params))
+    run(
+        "robot-mbrl", "--params", "fan.yaml", "--chain", "2in", "--chain", "paper-6in", "--seed", "0",
+        "--data", "collect.parquet", "--bags-dir", "fan/bags/{tag}", "--out-dir", "fan/models/{tag}",
+        "--curve", "fan/{tag}.json", "--headline", "fan/headline/{tag}.json",
+    )  # fmt: skip
+    alone = json.loads((project / "paper-curve.json").read_text())
+    fanned = json.loads((project / "fan/paper-6in-seed0.json").read_text())
+    assert fanned["learning_curve"] == alone["learning_curve"]
+    pd.testing.assert_frame_equal(
+        pd.read_parquet(project / "fan/models/paper-6in-seed0/data.parquet"),
+        pd.read_parquet(project / "models/paper-6in-seed0/data.parquet"),
+    )
+    assert json.loads((project / "fan/2in-seed0.json").read_text())["columns"] == ["V_geom", "roll"]
+    assert (project / "fan/headline/2in-seed0.json").is_file()
+    assert (project / "fan/bags/2in-seed0/episode_01").is_dir()
+    client = mlflow.MlflowClient()
+    exp = client.get_experiment_by_name("grind-robot-mbrl")
+    assert exp is not None
+    names = [r.info.run_name for r in client.search_runs([exp.experiment_id])]
+    assert names.count("robot-mbrl-A-2in-seed0") == 1
+    assert names.count("robot-mbrl-A-paper-6in-seed0") == 2  # alone above, and here
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (
+            ["--chain", "6in", "--chain", "2in", "--out-dir", "models/one"],
+            "--out-dir models/one: the same path",
+        ),
+        (["--chain", "9in"], "--chain 9in: no input set '9in' in robot.inputs"),
+        (["--curve", "c/{run}.json"], "--curve c/{run}.json: unknown field {run}"),
+    ],
+)
+def test_robot_mbrl_names_a_bad_chain_or_path_template(project: Path, args: list[str], message: str) -> None:
+    result = CliRunner().invoke(app, ["robot-mbrl", "--seed", "0", "--data", "collect.parquet", *args])
+    assert result.exit_code == 2
+    assert message in result.output
+    assert "Traceback" not in result.output

@@ -1,10 +1,14 @@
-"""``grind mbrl``: MBRL episodes for one (seed, alpha) (Algorithm 1, lines 12-24).
+"""``grind mbrl``: MBRL episodes for every (seed, alpha) (Algorithm 1, lines 12-24).
 
-Writes, into ``--out-dir`` (replaced whole, atomically): each episode's CSDM in MLflow's
-model format (``episode_XX/``), all data so far (``data.parquet``), the learning curve
-(``learning_curve.csv``) and ``registered.json`` (the final CSDM's registered name and
-version). ``--curve`` gets the learning curve as JSON for ``dvc metrics``/``dvc plots``.
-One MLflow run holds the episodes; each episode's shape error arrives in it step by step.
+The runs (``mbrl.seeds`` x ``mbrl.alphas``, or those ``--seed`` and ``--alpha`` name) are
+independent tasks of the executor (``compute``). Each writes, into ``--out-dir`` (replaced
+whole, atomically): each episode's CSDM in MLflow's model format (``episode_XX/``), all data so
+far (``data.parquet``), the learning curve (``learning_curve.csv``) and ``registered.json`` (the
+final CSDM's registered name and version). ``--curve`` gets the learning curve as JSON for
+``dvc metrics``/``dvc plots``. The paths are templates: ``{tag}`` (``seed0-alpha3.0``),
+``{seed}``, ``{alpha}`` and ``{object}`` are filled per run. One MLflow run per (seed, alpha)
+holds its episodes, each episode's shape error step by step; the stage's own process writes
+them once every run came back.
 
 ``--planner ours`` (the default) plans the episodes with the ``mpc`` section's planner (stop
 cost, first-cut and finish rules); ``--planner paper`` with the paper's (random shooting over
@@ -16,24 +20,22 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import typer
 
 from pipeline import tracking
 from pipeline.algorithms.mbrl_config import CollectConfig, MBRLConfig
 from pipeline.config import as_dict, load_section
-from pipeline.console import console, progress
+from pipeline.console import console
 from pipeline.errors import InputError
-from pipeline.io.atomic import atomic_dir, write_json_atomic
-from pipeline.io.prepared import load_prepared
 from pipeline.models.csdm_config import CSDMConfig
 from pipeline.planning.mpc_config import MPCConfig, make_mpc
 from pipeline.run_names import registry_alias, run_tag
-from pipeline.seeds import generators
-from pipeline.sim.simulator import make_simulator
 from pipeline.stages.command import TIMING_HELP, fail_cleanly, records_time
+from pipeline.stages.run_paths import check_template, fill
 
 PLANNERS = ("ours", "paper")
 """The planners an MBRL chain can learn with (``--planner``)."""
@@ -60,73 +62,150 @@ def read_data(path: Path) -> pd.DataFrame:
     return data
 
 
+@dataclass(frozen=True)
+class MBRLRun:
+    """One (seed, alpha): what a worker needs to run it (small, so a task carries it)."""
+
+    params: Path
+    clouds_dir: Path
+    data: Path
+    seed: int
+    alpha: float
+    planner: str
+
+
+@dataclass(frozen=True)
+class MBRLResult:
+    """One run's episodes, the initial shape error and how long the run took."""
+
+    outcomes: list[EpisodeOutcome]
+    initial_error: float
+    elapsed_s: float
+
+
+def run_one(run: MBRLRun) -> MBRLResult:
+    """The MBRL episodes of one (seed, alpha): a task of ``grind mbrl`` (any process)."""
+    from pipeline.algorithms.mbrl import run_mbrl
+    from pipeline.io.prepared import load_prepared
+    from pipeline.seeds import generators
+    from pipeline.sim.resistance import ResistanceModel
+    from pipeline.sim.simulator import make_simulator
+
+    started = time.perf_counter()
+    collect_cfg = load_section(run.params, "collect", CollectConfig)
+    cfg = load_section(run.params, "mbrl", MBRLConfig)
+    mpc_cfg = load_section(run.params, "mpc", MPCConfig)
+    csdm_cfg = load_section(run.params, "csdm", CSDMConfig)
+    sim_cfg = load_section(run.params, "sim", ResistanceModel)
+    initial = read_data(run.data)
+    obj = load_prepared(run.clouds_dir, collect_cfg.object)
+    sim_rng, loop_rng = generators([run.seed, 2, round(run.alpha * 1000)], 2)
+    sim = make_simulator(obj, sim_cfg, sim_rng)
+    mpc = make_mpc(mpc_cfg, obj, run.alpha, obj.initial_error, paper=run.planner == "paper")
+    outcomes = run_mbrl(
+        initial, sim, mpc, csdm_cfg.inputs, cfg.n_episodes, cfg.steps, csdm_cfg.n_restarts, loop_rng,
+        stop_c=csdm_cfg.stop_c,
+    )  # fmt: skip
+    return MBRLResult(outcomes, float(obj.initial_error), round(time.perf_counter() - started, 1))
+
+
 @fail_cleanly
 @records_time("mbrl")
 def command(
     params: Path = typer.Option(Path("params.yaml"), help="Params file."),
     clouds_dir: Path = typer.Option(Path("data/clouds"), help="Output folder of `grind prepare`."),
-    data: Path = typer.Option(Path("data/collect/seed0.parquet"), help="Initial data of this seed."),
-    seed: int = typer.Option(0, help="Seed (the initial data set's)."),
-    alpha: float = typer.Option(3.0, help="Variance scale alpha."),
-    out_dir: Path = typer.Option(Path("models/csdm/A/seed0-alpha3.0"), help="Folder for models and data."),
-    curve: Path = typer.Option(Path("reports/mbrl/seed0-alpha3.0.json"), help="Learning curve JSON."),
+    data: Path = typer.Option(
+        Path("data/collect/seed{seed}.parquet"), help="Initial data of each seed ({seed})."
+    ),
+    seed: list[int] = typer.Option(
+        [], help="Seed (the initial data set's; repeatable; default: mbrl.seeds)."
+    ),
+    alpha: list[float] = typer.Option([], help="Variance scale alpha (repeatable; default: mbrl.alphas)."),
+    out_dir: Path = typer.Option(
+        Path("models/csdm/{object}/{tag}"),
+        help="Folder for each run's models and data ({tag}: seed0-alpha3.0).",
+    ),
+    curve: Path = typer.Option(Path("reports/mbrl/{tag}.json"), help="Each run's learning curve JSON."),
     headline: Path | None = typer.Option(
-        None, help="Headline metrics JSON: final learning-curve value, data size."
+        None, help="Each run's headline metrics JSON: final learning-curve value, data size ({tag})."
     ),
     planner: str = typer.Option("ours", help="Planner of the episodes: ours (the mpc section's) or paper."),
     timing: Path | None = typer.Option(None, help=TIMING_HELP),
 ) -> None:
-    """Run the MBRL episodes of one initial data set and one alpha, logging to MLflow."""
+    """Run the MBRL episodes of every initial data set and alpha, logging to MLflow."""
+    from pipeline.executor import ComputeConfig, Task, run_all
+    from pipeline.planning.warm_up import warm_kernels
+
+    if planner not in PLANNERS:
+        raise InputError(f"--planner must be one of {', '.join(PLANNERS)}, got {planner!r}")
+    collect_cfg = load_section(params, "collect", CollectConfig)
+    cfg = load_section(params, "mbrl", MBRLConfig)
+    compute = load_section(params, "compute", ComputeConfig)
+    seeds = list(dict.fromkeys(seed or cfg.seeds))
+    alphas = list(dict.fromkeys(alpha or cfg.alphas))
+    obj = collect_cfg.object
+    pairs = [(s, a) for s in seeds for a in alphas]
+    fields: list[dict[str, object]] = [
+        {"seed": s, "alpha": a, "tag": run_tag(s, a), "object": obj} for s, a in pairs
+    ]
+    check_template("--data", data, ["seed", "object"], [{"seed": s, "object": obj} for s in seeds])
+    for option, template in (("--out-dir", out_dir), ("--curve", curve), ("--headline", headline)):
+        if template is not None:
+            check_template(option, template, ["tag", "seed", "alpha", "object"], fields)
+    runs = [
+        MBRLRun(params, clouds_dir, fill(data, f), s, a, planner)
+        for (s, a), f in zip(pairs, fields, strict=True)
+    ]
+    for r in runs:
+        if not r.data.is_file():
+            raise InputError("data file not found (run `grind collect` first)", r.data)
+    tasks = [Task(run_tag(r.seed, r.alpha), run_one, (r,)) for r in runs]
+    label = f"mbrl{'-paper' if planner == 'paper' else ''} {obj}"
+    results = run_all(tasks, compute, label, warm=warm_kernels)
+    for r, f, result in zip(runs, fields, results, strict=True):  # recorded once every run came back
+        _record(
+            params,
+            r,
+            result,
+            fill(out_dir, f),
+            fill(curve, f),
+            None if headline is None else fill(headline, f),
+        )
+
+
+def _record(
+    params: Path, run: MBRLRun, result: MBRLResult, out_dir: Path, curve: Path, headline: Path | None
+) -> None:
+    """One run's MLflow run, model folder (written whole, atomically), curve and headline."""
     import mlflow
     import pandas as pd
 
-    from pipeline.algorithms.mbrl import run_mbrl
-    from pipeline.executor import warm_once
-    from pipeline.planning.warm_up import warm_kernels
+    from pipeline.io.atomic import atomic_dir, write_json_atomic
     from pipeline.sim.resistance import ResistanceModel
 
-    started = time.perf_counter()
-    warm_once(warm_kernels)  # a queue of experiments runs several of these at once: one fills the cache
-    if planner not in PLANNERS:
-        raise InputError(f"--planner must be one of {', '.join(PLANNERS)}, got {planner!r}")
-    paper = planner == "paper"
     collect_cfg = load_section(params, "collect", CollectConfig)
     cfg = load_section(params, "mbrl", MBRLConfig)
-    mpc_cfg = load_section(params, "mpc", MPCConfig)
     csdm_cfg = load_section(params, "csdm", CSDMConfig)
-    sim_cfg = load_section(params, "sim", ResistanceModel)
-    initial = read_data(data)
-    obj = load_prepared(clouds_dir, collect_cfg.object)
-    tag = run_tag(seed, alpha)
-    sim_rng, loop_rng = generators([seed, 2, round(alpha * 1000)], 2)
-    sim = make_simulator(obj, sim_cfg, sim_rng)
-    initial_error = obj.initial_error
-    mpc = make_mpc(mpc_cfg, obj, alpha, initial_error, paper=paper)
-    config = {
+    paper = run.planner == "paper"
+    mpc_cfg, sim_cfg = load_section(params, "mpc", MPCConfig), load_section(params, "sim", ResistanceModel)
+    config: dict[str, Any] = {
         "collect": as_dict(collect_cfg), "mbrl": as_dict(cfg), "mpc": as_dict(mpc_cfg),
-        "csdm": as_dict(csdm_cfg), "sim": as_dict(sim_cfg), "seed": seed, "alpha": alpha, "planner": planner,
+        "csdm": as_dict(csdm_cfg), "sim": as_dict(sim_cfg), "seed": run.seed, "alpha": run.alpha,
+        "planner": run.planner,
     }  # fmt: skip
-    model_name = f"csdm-paper-{collect_cfg.object}" if paper else f"csdm-{collect_cfg.object}"
+    obj, tag, alias = collect_cfg.object, run_tag(run.seed, run.alpha), registry_alias(run.seed, run.alpha)
+    model_name = f"csdm-paper-{obj}" if paper else f"csdm-{obj}"
     method, chain = ("Proposed-paper", "mbrl-paper") if paper else ("Proposed", "mbrl")
+    tags = {"object": obj, "seed": str(run.seed), "alpha": f"{run.alpha:g}", "method": method}
+    curve_rows: list[dict[str, float]] = []
+    uris: dict[int, str] = {}
     with (
-        tracking.stage_run(
-            "mbrl", f"{chain}-{collect_cfg.object}-{tag}", config,
-            {"object": collect_cfg.object, "seed": str(seed), "alpha": f"{alpha:g}", "method": method},
-        ) as run,
+        tracking.stage_run("mbrl", f"{chain}-{obj}-{tag}", config, tags) as mlrun,
         atomic_dir(out_dir) as tmp,
-        progress() as bar,
-    ):  # fmt: skip
-        task = bar.add_task(f"mbrl {collect_cfg.object} {tag}", total=cfg.n_episodes * cfg.steps)
-        curve_rows: list[dict[str, float]] = []
-        uris: dict[int, str] = {}
-
-        def on_step(e: int, t: int) -> None:
-            bar.update(task, completed=(e - 1) * cfg.steps + t)
-            tracking.log_step(f"shape_error_ep{e:02d}", sim.shape_error(), t)  # = the step's own
-
-        def on_episode(outcome: EpisodeOutcome) -> None:
-            e = outcome.episode
-            errors = outcome.result.errors
+    ):
+        for outcome in result.outcomes:
+            e, errors = outcome.episode, outcome.result.errors
+            tracking.log_curve(f"shape_error_ep{e:02d}", errors)  # step 0: the fresh workpiece
             mlflow.log_metric("learning_curve", float(errors[-1]), step=e)
             mlflow.log_metric("data_steps", float((~outcome.data["protective_stop"]).sum()), step=e)
             tracking.save_csdm(outcome.csdm, tmp / f"episode_{e:02d}")
@@ -136,36 +215,25 @@ def command(
             console.print(
                 f"mbrl {tag}: episode {e}: shape error {errors[0]:.3f} -> {errors[-1]:.3f}, {stops} stops"
             )
-            if e < cfg.n_episodes:  # the next episode starts now, on a fresh workpiece
-                tracking.log_step(f"shape_error_ep{e + 1:02d}", initial_error, 0)
-
-        tracking.log_step("shape_error_ep01", initial_error, 0)
-        outcomes = run_mbrl(
-            initial, sim, mpc, csdm_cfg.inputs, cfg.n_episodes, cfg.steps, csdm_cfg.n_restarts, loop_rng,
-            on_episode=on_episode, on_step=on_step, stop_c=csdm_cfg.stop_c,
-        )  # fmt: skip
-        final = outcomes[-1]
+        final = result.outcomes[-1]
         final.data.to_parquet(tmp / "data.parquet", index=False)
         pd.DataFrame(curve_rows).to_csv(tmp / "learning_curve.csv", index=False)
-        version = tracking.register_csdm(uris[final.episode], model_name, registry_alias(seed, alpha))
+        version = tracking.register_csdm(uris[final.episode], model_name, alias)
         registered = {
-            "name": model_name, "version": version, "alias": registry_alias(seed, alpha),
-            "object": collect_cfg.object, "run_id": run.info.run_id,
-            "episode": final.episode, "inputs": list(csdm_cfg.inputs),
+            "name": model_name, "version": version, "alias": alias, "object": obj,
+            "run_id": mlrun.info.run_id, "episode": final.episode, "inputs": list(csdm_cfg.inputs),
             "data_steps": int((~final.data["protective_stop"]).sum()),
-            "reference_error": initial_error,
+            "reference_error": result.initial_error,
         }  # fmt: skip
         (tmp / "registered.json").write_text(json.dumps(registered, indent=2) + "\n", encoding="utf-8")
     write_json_atomic(
         curve,
-        {"seed": seed, "alpha": alpha, "object": collect_cfg.object, "planner": planner,
+        {"seed": run.seed, "alpha": run.alpha, "object": obj, "planner": run.planner,
          "learning_curve": curve_rows, "final_shape_error": curve_rows[-1]["shape_error"],
-         "elapsed_s": round(time.perf_counter() - started, 1)},
+         "elapsed_s": result.elapsed_s},
     )  # fmt: skip
     if headline is not None:
         from pipeline.io.headline import write_curve_headline
 
         write_curve_headline(headline, curve_rows[-1]["shape_error"], registered["data_steps"])
-    console.print(
-        f"mbrl: registered {model_name} v{version} as @{registry_alias(seed, alpha)}; models in {out_dir}"
-    )
+    console.print(f"mbrl: registered {model_name} v{version} as @{alias}; models in {out_dir}")
