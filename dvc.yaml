@@ -85,6 +85,7 @@ stages:
       - src/pipeline/stages/__init__.py
       - src/pipeline/stages/command.py
       - src/pipeline/stages/mbrl.py
+      - src/pipeline/stages/metric_batches.py
       - src/pipeline/stages/run_paths.py
       - src/pipeline/__init__.py
       - src/pipeline/cli.py
@@ -137,6 +138,7 @@ stages:
       - src/pipeline/stages/__init__.py
       - src/pipeline/stages/command.py
       - src/pipeline/stages/mbrl.py
+      - src/pipeline/stages/metric_batches.py
       - src/pipeline/stages/run_paths.py
       - src/pipeline/__init__.py
       - src/pipeline/cli.py
@@ -660,6 +662,7 @@ stages:
       - src/pipeline/sim
       - src/pipeline/stages/__init__.py
       - src/pipeline/stages/command.py
+      - src/pipeline/stages/metric_batches.py
       - src/pipeline/stages/robot_mbrl.py
       - src/pipeline/stages/run_paths.py
       - src/pipeline/stages/train.py
@@ -716,6 +719,7 @@ stages:
         - src/pipeline/sim
         - src/pipeline/stages/__init__.py
         - src/pipeline/stages/command.py
+        - src/pipeline/stages/metric_batches.py
         - src/pipeline/stages/robot_evaluate.py
         - src/pipeline/__init__.py
         - src/pipeline/cli.py

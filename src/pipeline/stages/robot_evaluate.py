@@ -10,8 +10,8 @@ above Proposed's mean final error (a real cell has no ground truth, so no Propos
 Writes the metrics (same per-method keys as the simulation's, plus ``protective_stops_mean``
 and the cell's truth ``true_final_shape_error_mean``), curves, every step of every run, and the
 final state of each method's first run with the visible target. The runs are independent
-tasks of the executor (``compute``); each (method, run) is one MLflow run, written here once
-every run came back.
+tasks of the executor (``compute``), handed out slowest method first; each (method, run) is one
+MLflow run, written here once every run came back (each curve in one request).
 """
 
 from __future__ import annotations
@@ -29,9 +29,14 @@ from pipeline.console import console
 from pipeline.io.atomic import atomic_path, write_json_atomic
 from pipeline.io.clouds import write_cloud
 from pipeline.stages.command import TIMING_HELP, fail_cleanly, records_time
+from pipeline.stages.metric_batches import log_curve
 
 if TYPE_CHECKING:
     pass
+
+SLOWEST_FIRST = ("Proposed", "Proposed-2in", "Proposed-paper", "Geometric", "Random")
+"""The order the sessions are handed to the workers: the methods that plan with a GP first, so
+that the short sessions fill the workers' last gaps (the results are gathered in run order)."""
 
 
 @fail_cleanly
@@ -64,8 +69,9 @@ def command(
     evaluation = RobotEvaluation(params, clouds_dir, models_dir, object_name)
     lab, setup, policies, data_steps = evaluation.build()
     config = {"robot": as_dict(cfg), "cell_planning": as_dict(setup.planning), "mpc": as_dict(setup.mpc_cfg)}
-    keys = [(m, r) for m, runs in policies.items() for r in range(len(runs))]
-    order = list(policies)
+    order = list(policies)  # each method's planning stream is its place here
+    rank = {m: i for i, m in enumerate(SLOWEST_FIRST)}
+    keys = [(m, r) for m in sorted(policies, key=lambda m: rank.get(m, -1)) for r in range(len(policies[m]))]
     tasks = [
         Task(
             f"{m} run {r + 1}",
@@ -75,12 +81,16 @@ def command(
         for m, r in keys
     ]
     results = run_all(tasks, compute, f"robot-evaluate {object_name}", warm=warm_kernels)
+    episode_of = dict(zip(keys, results, strict=True))
     episodes: dict[str, list[Any]] = {m: [] for m in policies}
-    for (m, r), episode in zip(keys, results, strict=True):  # recorded once every run came back
-        tags = {"object": object_name, "method": m, "run": str(r)}
-        with tracking.stage_run("robot-evaluate", f"robot-evaluate-{object_name}-{m}-run{r}", config, tags):
-            tracking.log_curve("shape_error", episode.errors)  # measured from the session's scans
-        episodes[m].append(episode)
+    for m, runs in policies.items():  # recorded once every run came back, in run order
+        for r in range(len(runs)):
+            tags = {"object": object_name, "method": m, "run": str(r)}
+            with tracking.stage_run(
+                "robot-evaluate", f"robot-evaluate-{object_name}-{m}-run{r}", config, tags
+            ):
+                log_curve("shape_error", episode_of[(m, r)].errors)  # measured from the session's scans
+            episodes[m].append(episode_of[(m, r)])
     out = robot_metrics(episodes, cfg.reference_margin, data_steps, cfg.overcut_tolerance_mm, cfg.seed)
     metrics = out["metrics"]
     metrics.update(object=object_name, initial_shape_error=float(episodes[cfg.methods[0]][0].errors[0]),
