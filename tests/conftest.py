@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import shutil
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -53,6 +54,31 @@ def small_cell_project(
         return work, params
 
     return make
+
+
+@contextlib.contextmanager
+def _entered(work: Path) -> Iterator[Path]:
+    mp = pytest.MonkeyPatch()
+    mp.chdir(work)
+    mp.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{work / 'mlflow.db'}")
+    try:
+        from typer.testing import CliRunner
+
+        from pipeline.cli import app
+
+        result = CliRunner().invoke(app, ["prepare", "--out-dir", "data/clouds"])
+        assert result.exit_code == 0, result.output
+        yield work
+    finally:
+        mp.undo()
+
+
+@pytest.fixture(scope="session")
+def enter_project() -> Callable[[Path], contextlib.AbstractContextManager[Path]]:
+    """``with enter_project(work):`` inside a scratch project of :func:`small_cell_project` (its
+    params.yaml written): its folder the working directory, its own MLflow store, its clouds
+    prepared (``grind prepare``); all undone on leaving."""
+    return _entered
 
 
 @pytest.fixture(scope="session")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -41,18 +42,14 @@ def run(*args: str, code: int = 0) -> str:
 
 
 @pytest.fixture(scope="module")
-def cell(small_cell_project: Any) -> Path:
+def cell(small_cell_project: Any, enter_project: Any) -> Iterator[Path]:
     """A scratch project: object A prepared small, sessions recorded into every container, ingested."""
     work, params = small_cell_project("cell")
     # The ingest checks need protective stops: the position-controlled profile (the cell before
     # issue 19, stop at 20 N) stops deep cuts; the hybrid cell's first cuts here stay under its limit.
     params["robot_cell"].update(control="position", force_limit_n=20.0)
     (work / "params.yaml").write_text(yaml.safe_dump(params))
-    mp = pytest.MonkeyPatch()
-    mp.chdir(work)
-    mp.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{work / 'mlflow.db'}")
-    try:
-        run("prepare", "--out-dir", "data/clouds")
+    with enter_project(work):
         bags = []
         for seed, (fmt, name) in enumerate(CONTAINERS.items()):
             run(
@@ -74,8 +71,6 @@ def cell(small_cell_project: Any) -> Path:
         truths = [arg for b in bags for arg in ("--truth", f"{b}.truth.json")]
         run("ingest", *bags, "--object", "A", "--out", "data/steps.parquet", *truths)
         yield work
-    finally:
-        mp.undo()
 
 
 def test_record_then_ingest_meets_the_accuracy_target_on_every_container(cell: Path) -> None:

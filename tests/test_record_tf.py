@@ -20,6 +20,7 @@ import dataclasses
 import json
 import re
 import sqlite3
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -358,7 +359,7 @@ def run(*args: str, code: int = 0) -> str:
 
 
 @pytest.fixture(scope="module")
-def recorded(small_cell_project: Any) -> Path:
+def recorded(small_cell_project: Any, enter_project: Any) -> Iterator[Path]:
     """A scratch project (object A prepared small, as tests/test_cell_cli.py): Random sessions and a
     Geometric one (its planes stop) recorded with ``--frames tf`` into every container, plus the v1
     recording of one of them."""
@@ -369,11 +370,7 @@ def recorded(small_cell_project: Any) -> Path:
     (work / "params.yaml").write_text(yaml.safe_dump(params))
     params["recording"]["stop_topic"] = UR_SAFETY_MODE_TOPIC  # a UR cell's stop topic, for reading v2
     (work / "params-ur.yaml").write_text(yaml.safe_dump(params))
-    mp = pytest.MonkeyPatch()
-    mp.chdir(work)
-    mp.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{work / 'mlflow.db'}")
-    try:
-        run("prepare", "--out-dir", "data/clouds")
+    with enter_project(work):
         for seed, (fmt, name) in enumerate(CONTAINERS.items()):
             common = ["--format", fmt, "--frames", "tf", "--params", "params-ur.yaml"]
             run(
@@ -404,8 +401,6 @@ def recorded(small_cell_project: Any) -> Path:
             "v1/t1.bag",
         )
         yield work
-    finally:
-        mp.undo()
 
 
 def _bags(work: Path) -> list[Path]:

@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import dataclasses
 import shutil
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pandas as pd
 import pytest
@@ -25,7 +27,7 @@ def run(*args: str) -> str:
 
 
 @pytest.fixture(scope="module")
-def project(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def project(tmp_path_factory: pytest.TempPathFactory, enter_project: Any) -> Iterator[Path]:
     work = tmp_path_factory.mktemp("robot")
     shutil.copytree(ROOT / "data/objects", work / "data/objects")
     params = yaml.safe_load((ROOT / "params.yaml").read_text())
@@ -36,15 +38,9 @@ def project(tmp_path_factory: pytest.TempPathFactory) -> Path:
     params["cell_planning"]["steps"] = 2
     params["robot"].update(seeds=[0], n_init=6, init_session_steps=3, n_episodes=1, objects=["A"], runs=2)
     (work / "params.yaml").write_text(yaml.safe_dump(params))
-    mp = pytest.MonkeyPatch()
-    mp.chdir(work)
-    mp.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{work / 'mlflow.db'}")
-    try:
-        run("prepare", "--out-dir", "data/clouds")
+    with enter_project(work):
         run("robot-collect", "--seed", "0", "--bags-dir", "bags", "--out", "collect.parquet")
         yield work
-    finally:
-        mp.undo()
 
 
 def test_a_corrupted_step_vanishes_from_the_training_data_with_its_problem_named(project: Path) -> None:

@@ -30,23 +30,17 @@ def run(*args: str) -> str:
 
 
 @pytest.fixture(scope="module")
-def stopped(small_cell_project: Any) -> tuple[pd.DataFrame, pd.DataFrame]:
+def stopped(small_cell_project: Any, enter_project: Any) -> tuple[pd.DataFrame, pd.DataFrame]:
     """The step table and the truth of a Geometric session whose deep cuts stop."""
     work, params = small_cell_project("stopped")
     params["robot_cell"].update(control="hybrid", force_setpoint_n=15.0, force_limit_n=20.0)
     (work / "params.yaml").write_text(yaml.safe_dump(params))
-    mp = pytest.MonkeyPatch()
-    mp.chdir(work)
-    mp.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{work / 'mlflow.db'}")
-    try:
-        run("prepare", "--out-dir", "data/clouds")
+    with enter_project(work):
         run("record", "--method", "Geometric", "--steps", "4", "--seed", "3", "--out", "bags/geo")
         truth_file = "bags/geo.truth.json"
         run("ingest", "bags/geo", "--object", "A", "--out", "data/steps.parquet", "--truth", truth_file)
         table = pd.read_parquet(work / "data/steps.parquet")
         truth = pd.DataFrame(json.loads(Path(truth_file).read_text())["steps"])
-    finally:
-        mp.undo()
     return table, truth
 
 
