@@ -55,10 +55,20 @@ T = TypeVar("T")
 PIPELINE_STAGES = ("prepare", "collect", "mbrl", "evaluate", "generalize", "report")
 """The stages of ``dvc.yaml``, listed when there is no ``dvc.lock``."""
 
+
+def timings_by_stage(timings: dict[str, float], files: dict[str, str | None]) -> dict[str, float]:
+    """``reports/timings/`` (file stem -> seconds) keyed by the ``dvc.lock`` stage that wrote each
+    file (``collect-seed0`` -> ``collect@0``, :func:`read_lock_stages`); a file no stage names
+    keeps its stem."""
+    named = {stem: stage for stage, stem in files.items() if stem is not None}
+    return {named.get(stem, stem): seconds for stem, seconds in timings.items()}
+
+
 __all__ = [
     "FIRST_ACTION_COLUMNS", "METRIC_KEYS", "RUN_COLUMNS", "VERSION_PACKAGES", "attach_robot",
     "environment", "load_inputs", "load_robot", "read_curves", "read_first_actions", "read_learning",
-    "read_lock_stages", "read_metrics", "read_runs", "read_timings", "render_shapes", "write_report",
+    "read_lock_stages", "read_metrics", "read_runs", "read_timings", "render_shapes", "timings_by_stage",
+    "write_report",
 ]  # fmt: skip
 """Readers and the environment live in :mod:`pipeline.report`; their names stay importable here."""
 
@@ -241,7 +251,10 @@ def load_inputs(
     scores = {v: ld.optional(reports_dir / "directreg" / f"{v}.json", read_json_object, "baselines", "")
               for v in variants_of(raw)}  # fmt: skip
     timings = ld.optional(reports_dir / "timings", read_timings, "timings", "stage times not recorded")
-    stages = ld.optional(lock, read_lock_stages, "timings", "")
+    files = ld.optional(lock, read_lock_stages, "timings", "")
+    stages = list(files) if files else []
+    if timings and files:
+        timings = timings_by_stage(timings, files)
     inputs = ReportInputs(
         training_object=ev.object,
         objects=objects,

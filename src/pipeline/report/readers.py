@@ -170,8 +170,9 @@ def read_timings(folder: Path) -> dict[str, float]:
     return out
 
 
-def read_lock_stages(path: Path) -> list[str]:
-    """The stage names of ``dvc.lock``."""
+def read_lock_stages(path: Path) -> dict[str, str | None]:
+    """The stage names of ``dvc.lock``, each with the stem of its timing file (the out it writes
+    under ``reports/timings/``: ``collect@0`` writes ``collect-seed0``), None for a stage without."""
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
@@ -179,7 +180,13 @@ def read_lock_stages(path: Path) -> list[str]:
     stages = data.get("stages") if isinstance(data, dict) else None
     if not isinstance(stages, dict):
         raise InputError("no 'stages' mapping", path)
-    return [str(s) for s in stages]
+    out: dict[str, str | None] = {}
+    for name, entry in stages.items():
+        outs = entry.get("outs", []) if isinstance(entry, dict) else []
+        paths = [Path(str(o.get("path", ""))) for o in outs if isinstance(o, dict)]
+        timed = [p.stem for p in paths if p.parent.name == "timings" and p.suffix == ".json"]
+        out[str(name)] = timed[0] if timed else None
+    return out
 
 
 # --- the robot experiment (the virtual robot cell) ------------------------------------------
