@@ -9,27 +9,17 @@ from typing import Any
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
-
-from pipeline.cli import app
 
 
 @pytest.fixture(scope="module")
-def lab(small_cell_project: Any) -> Any:
+def lab(small_cell_project: Any, enter_project: Any) -> Any:
     """Object A prepared small (D = 512, K = 64, H = 2), its cell lab and MPC, in a scratch folder."""
     from pipeline.algorithms.cell_setup import make_lab
 
     work, _ = small_cell_project("calibration")
-    mp = pytest.MonkeyPatch()
-    mp.chdir(work)
-    mp.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{work / 'mlflow.db'}")
-    try:
-        result = CliRunner().invoke(app, ["prepare", "--out-dir", "data/clouds"])
-        assert result.exit_code == 0, result.output
+    with enter_project(work):
         cell_lab, mpc, _ = make_lab(Path("params.yaml"), Path("data/clouds"), "A", "ros2-sqlite3")
         yield work, cell_lab, mpc
-    finally:
-        mp.undo()
 
 
 def geometric_session(lab: Any, control: str, steps: int = 5) -> dict[str, Any]:
