@@ -157,9 +157,8 @@ def command(
         MBRLRun(params, clouds_dir, fill(data, f), s, a, planner)
         for (s, a), f in zip(pairs, fields, strict=True)
     ]
-    for r in runs:
-        if not r.data.is_file():
-            raise InputError("data file not found (run `grind collect` first)", r.data)
+    for path in dict.fromkeys(r.data for r in runs):  # a bad file is one line here, before any run starts
+        read_data(path)
     tasks = [Task(run_tag(r.seed, r.alpha), run_one, (r,)) for r in runs]
     label = f"mbrl{'-paper' if planner == 'paper' else ''} {obj}"
     results = run_all(tasks, compute, label, warm=warm_kernels)

@@ -191,9 +191,10 @@ def command(
         ChainRun(params, clouds_dir, r.chain, r.seed, fill(data, f), fill(bags_dir, f))
         for r, f in zip(runs, fields, strict=True)
     ]
-    for r in runs:
-        if not r.data.is_file():
-            raise InputError("step table not found (run `grind robot-collect` first)", r.data)
+    from pipeline.stages.train import read_step_tables
+
+    for path in dict.fromkeys(r.data for r in runs):  # a bad file is one line here, before any run starts
+        read_step_tables([path])
     tasks = [Task(r.tag, run_chain, (r,)) for r in runs]
     results = run_all(tasks, compute, f"robot-mbrl {cfg.object}", warm=warm_kernels)
     for r, f, result in zip(runs, fields, results, strict=True):  # recorded once every run came back
