@@ -19,6 +19,7 @@ stages:
       - src/pipeline/console.py
       - src/pipeline/constants.py
       - src/pipeline/errors.py
+      - src/pipeline/allocator.py
       - src/pipeline/executor.py
       - src/pipeline/types.py
     params:
@@ -52,6 +53,7 @@ stages:
       - src/pipeline/config.py
       - src/pipeline/console.py
       - src/pipeline/errors.py
+      - src/pipeline/allocator.py
       - src/pipeline/executor.py
       - src/pipeline/run_names.py
       - src/pipeline/seeds.py
@@ -85,13 +87,13 @@ stages:
       - src/pipeline/stages/__init__.py
       - src/pipeline/stages/command.py
       - src/pipeline/stages/mbrl.py
-      - src/pipeline/stages/metric_batches.py
       - src/pipeline/stages/run_paths.py
       - src/pipeline/__init__.py
       - src/pipeline/cli.py
       - src/pipeline/config.py
       - src/pipeline/console.py
       - src/pipeline/errors.py
+      - src/pipeline/allocator.py
       - src/pipeline/executor.py
       - src/pipeline/run_names.py
       - src/pipeline/seeds.py
@@ -138,13 +140,13 @@ stages:
       - src/pipeline/stages/__init__.py
       - src/pipeline/stages/command.py
       - src/pipeline/stages/mbrl.py
-      - src/pipeline/stages/metric_batches.py
       - src/pipeline/stages/run_paths.py
       - src/pipeline/__init__.py
       - src/pipeline/cli.py
       - src/pipeline/config.py
       - src/pipeline/console.py
       - src/pipeline/errors.py
+      - src/pipeline/allocator.py
       - src/pipeline/executor.py
       - src/pipeline/run_names.py
       - src/pipeline/seeds.py
@@ -200,6 +202,7 @@ stages:
       - src/pipeline/console.py
       - src/pipeline/constants.py
       - src/pipeline/errors.py
+      - src/pipeline/allocator.py
       - src/pipeline/executor.py
       - src/pipeline/run_names.py
       - src/pipeline/tracking.py
@@ -254,6 +257,7 @@ stages:
         - src/pipeline/console.py
         - src/pipeline/constants.py
         - src/pipeline/errors.py
+        - src/pipeline/allocator.py
         - src/pipeline/executor.py
         - src/pipeline/run_names.py
         - src/pipeline/tracking.py
@@ -298,6 +302,7 @@ stages:
       - src/pipeline/config.py
       - src/pipeline/console.py
       - src/pipeline/errors.py
+      - src/pipeline/allocator.py
       - src/pipeline/executor.py
       - src/pipeline/run_names.py
       - src/pipeline/tracking.py
@@ -334,6 +339,7 @@ stages:
       - src/pipeline/config.py
       - src/pipeline/console.py
       - src/pipeline/errors.py
+      - src/pipeline/allocator.py
       - src/pipeline/executor.py
       - src/pipeline/run_names.py
       - src/pipeline/tracking.py
@@ -376,6 +382,7 @@ stages:
         - src/pipeline/config.py
         - src/pipeline/console.py
         - src/pipeline/errors.py
+        - src/pipeline/allocator.py
         - src/pipeline/executor.py
         - src/pipeline/run_names.py
         - src/pipeline/tracking.py
@@ -415,6 +422,7 @@ stages:
         - src/pipeline/config.py
         - src/pipeline/console.py
         - src/pipeline/errors.py
+        - src/pipeline/allocator.py
         - src/pipeline/executor.py
         - src/pipeline/run_names.py
         - src/pipeline/tracking.py
@@ -466,6 +474,7 @@ stages:
         - src/pipeline/config.py
         - src/pipeline/console.py
         - src/pipeline/errors.py
+        - src/pipeline/allocator.py
         - src/pipeline/executor.py
         - src/pipeline/run_names.py
         - src/pipeline/tracking.py
@@ -506,6 +515,7 @@ stages:
         - src/pipeline/config.py
         - src/pipeline/console.py
         - src/pipeline/errors.py
+        - src/pipeline/allocator.py
         - src/pipeline/executor.py
         - src/pipeline/run_names.py
         - src/pipeline/tracking.py
@@ -570,6 +580,7 @@ stages:
         - src/pipeline/console.py
         - src/pipeline/constants.py
         - src/pipeline/errors.py
+        - src/pipeline/allocator.py
         - src/pipeline/executor.py
         - src/pipeline/run_names.py
         - src/pipeline/tracking.py
@@ -624,6 +635,7 @@ stages:
       - src/pipeline/console.py
       - src/pipeline/constants.py
       - src/pipeline/errors.py
+      - src/pipeline/allocator.py
       - src/pipeline/executor.py
       - src/pipeline/run_names.py
       - src/pipeline/tracking.py
@@ -662,7 +674,6 @@ stages:
       - src/pipeline/sim
       - src/pipeline/stages/__init__.py
       - src/pipeline/stages/command.py
-      - src/pipeline/stages/metric_batches.py
       - src/pipeline/stages/robot_mbrl.py
       - src/pipeline/stages/run_paths.py
       - src/pipeline/stages/train.py
@@ -672,6 +683,7 @@ stages:
       - src/pipeline/console.py
       - src/pipeline/constants.py
       - src/pipeline/errors.py
+      - src/pipeline/allocator.py
       - src/pipeline/executor.py
       - src/pipeline/run_names.py
       - src/pipeline/tracking.py
@@ -719,7 +731,6 @@ stages:
         - src/pipeline/sim
         - src/pipeline/stages/__init__.py
         - src/pipeline/stages/command.py
-        - src/pipeline/stages/metric_batches.py
         - src/pipeline/stages/robot_evaluate.py
         - src/pipeline/__init__.py
         - src/pipeline/cli.py
@@ -727,6 +738,7 @@ stages:
         - src/pipeline/console.py
         - src/pipeline/constants.py
         - src/pipeline/errors.py
+        - src/pipeline/allocator.py
         - src/pipeline/executor.py
         - src/pipeline/run_names.py
         - src/pipeline/tracking.py
@@ -789,6 +801,7 @@ stages:
       - src/pipeline/console.py
       - src/pipeline/constants.py
       - src/pipeline/errors.py
+      - src/pipeline/allocator.py
       - src/pipeline/executor.py
       - src/pipeline/run_names.py
       - src/pipeline/types.py

@@ -23,7 +23,7 @@ PACKAGE = SRC / "pipeline"
 
 FLOORS: tuple[tuple[str, ...], ...] = (
     ("types", "constants", "errors"),  # names, tolerances, the one error type
-    ("config", "seeds", "console", "run_names"),  # params sections, generators, the console, run names
+    ("config", "seeds", "console", "run_names", "allocator"),  # params, generators, console, names, malloc
     ("executor",),  # independent runs over local worker processes or a Dask cluster
     ("geometry",),  # GCM, Chamfer, planes, the compiled kernels: pure arrays
     ("objects",),  # CAD shapes, surface sampling, action bounds, a prepared object

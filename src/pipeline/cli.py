@@ -16,11 +16,13 @@ import typer.core
 import typer.main
 from typer._click import Command, Context, HelpFormatter
 
+from pipeline.allocator import keep_freed_memory
+
 STAGES: dict[str, tuple[str, str]] = {
     "objects": ("pipeline.stages.objects", "Write the CAD meshes of objects A, B and C."),
     "prepare": ("pipeline.stages.prepare", "Check each object's meshes and sample its point clouds."),
     "collect": ("pipeline.stages.collect", "Initial random cutting surfaces of one seed."),
-    "mbrl": ("pipeline.stages.mbrl", "MBRL episodes of one seed and alpha, logged to MLflow."),
+    "mbrl": ("pipeline.stages.mbrl", "MBRL episodes of every seed and alpha, fanned out, logged to MLflow."),
     "directreg-data": (
         "pipeline.stages.directreg_data",
         "DirectReg: random-action transitions of one variant.",
@@ -108,6 +110,7 @@ def _root() -> None:
 
 def main(*args: Any) -> None:
     """Console-script entry point."""
+    keep_freed_memory()
     app()
 
 

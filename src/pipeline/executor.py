@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pipeline.allocator import keep_freed_memory
 from pipeline.console import one_line, progress
 from pipeline.errors import InputError
 
@@ -116,6 +117,7 @@ def _init_worker(threads: int, started: Any, parent: int) -> None:
 
     for name in THREAD_VARIABLES:
         os.environ[name] = str(threads)
+    keep_freed_memory()
     _WORKER["started"] = started
     threading.Thread(target=_exit_with, args=(parent,), daemon=True).start()
 
@@ -166,6 +168,7 @@ def warm_once(warm: Callable[[], None] | None) -> None:
 
 def _call(i: int, fn: Callable[..., Any], args: tuple[Any, ...], threads: int, warm: Any) -> Any:
     """Run task ``i`` in a worker: threads set, kernels warm, then ``fn(*args)``."""
+    keep_freed_memory()  # a Dask worker's process too
     started = _WORKER.get("started")
     if started is not None:
         started.put(i)

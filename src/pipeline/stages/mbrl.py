@@ -35,7 +35,6 @@ from pipeline.models.csdm_config import CSDMConfig
 from pipeline.planning.mpc_config import MPCConfig, make_mpc
 from pipeline.run_names import registry_alias, run_tag
 from pipeline.stages.command import TIMING_HELP, fail_cleanly, records_time
-from pipeline.stages.metric_batches import log_curve
 from pipeline.stages.run_paths import check_template, fill
 
 PLANNERS = ("ours", "paper")
@@ -205,7 +204,7 @@ def _record(
     ):
         for outcome in result.outcomes:
             e, errors = outcome.episode, outcome.result.errors
-            log_curve(f"shape_error_ep{e:02d}", errors)  # step 0: the fresh workpiece
+            tracking.log_curve(f"shape_error_ep{e:02d}", errors)  # step 0: the fresh workpiece
             mlflow.log_metric("learning_curve", float(errors[-1]), step=e)
             mlflow.log_metric("data_steps", float((~outcome.data["protective_stop"]).sum()), step=e)
             tracking.save_csdm(outcome.csdm, tmp / f"episode_{e:02d}")

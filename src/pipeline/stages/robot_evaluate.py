@@ -29,7 +29,6 @@ from pipeline.console import console
 from pipeline.io.atomic import atomic_path, write_json_atomic
 from pipeline.io.clouds import write_cloud
 from pipeline.stages.command import TIMING_HELP, fail_cleanly, records_time
-from pipeline.stages.metric_batches import log_curve
 
 if TYPE_CHECKING:
     pass
@@ -89,7 +88,7 @@ def command(
             with tracking.stage_run(
                 "robot-evaluate", f"robot-evaluate-{object_name}-{m}-run{r}", config, tags
             ):
-                log_curve("shape_error", episode_of[(m, r)].errors)  # measured from the session's scans
+                tracking.log_curve("shape_error", episode_of[(m, r)].errors)  # from the session's scans
             episodes[m].append(episode_of[(m, r)])
     out = robot_metrics(episodes, cfg.reference_margin, data_steps, cfg.overcut_tolerance_mm, cfg.seed)
     metrics = out["metrics"]

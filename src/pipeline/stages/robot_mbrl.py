@@ -33,7 +33,6 @@ from pipeline.console import console
 from pipeline.errors import InputError
 from pipeline.run_names import robot_tag
 from pipeline.stages.command import TIMING_HELP, fail_cleanly, records_time
-from pipeline.stages.metric_batches import log_curve
 from pipeline.stages.run_paths import check_template, fill
 
 if TYPE_CHECKING:
@@ -227,7 +226,7 @@ def _record(
         atomic_dir(out_dir) as tmp,
     ):
         for e in result.episodes:
-            log_curve(f"shape_error_ep{e.episode:02d}", e.observed_errors)
+            tracking.log_curve(f"shape_error_ep{e.episode:02d}", e.observed_errors)
             mlflow.log_metric("learning_curve", float(e.observed_errors[-1]), step=e.episode)
             mlflow.log_metric("data_steps", float(e.data_steps), step=e.episode)
             tracking.save_csdm(e.csdm, tmp / f"episode_{e.episode:02d}")
