@@ -132,7 +132,7 @@ directreg:
                               # moves into it. Measured on A with the earlier decoder (M, one run of 40 steps): decoded at 0.2
                               # or 0.5 mm let 13-15 cuts ruin the part (up to 0.9 mm deep; its 0.25 mm RMS error hid them), plane none
   overcut_tolerance_mm: 0.5   # decoded only: a predicted point deeper than in the state by more than this
-  long_runs: false            # true: also train long_variants, DirectReg-L (910K steps), -AB and -AC (91K of A + 91K of B or C)
+  long_runs: true             # also train long_variants, DirectReg-L (910K steps), -AB and -AC (91K of A + 91K of B or C); false: S and M only
   generalize_model: DirectReg-M   # DirectReg-A on B and C is this model (91K steps of A)
   variants:                   # objects: whose episodes; steps: per object (the only difference between the trainings)
     DirectReg-S: {objects: [A], steps: 4500, alias: S}
@@ -183,7 +183,7 @@ sac:
   seed: 0                     # SAC(seed=...) and the envs (env i reset with seed + i)
   n_envs: 4                   # envs stepped side by side in one process (DummyVecEnv)
   net_arch: [64, 64]          # hidden layers of the actor and of each critic
-  learning_rate: 0.0003       # Adam step size (SB3's default)
+  learning_rate: 0.001        # Adam step size: the sweep's best (reports/sac/sweep.json: 2.098 at 15K steps against 2.192 at SB3's 3e-4)
   buffer_size: 100000         # replay capacity, >= total_steps: nothing is forgotten
   batch_size: 256             # transitions per gradient step (SB3's default)
   learning_starts: 1000       # uniform random actions before the first update
@@ -202,7 +202,7 @@ sac:
   device: auto                # auto: CUDA when there is one, else CPU
   torch_threads: 1            # small networks train fastest on one CPU thread (the env uses the other core)
 
-# MFRL-SAC given a fair chance (`grind sac-sweep`, not a stage of `dvc repro`; its table is
+# MFRL-SAC given a fair chance (`grind sac-sweep`, not a stage of `dvc repro`; its table, run while sac.learning_rate was 3e-4, is
 # reports/sac/sweep.json, in the report): each setting is the sac section with these keys changed,
 # trained from the same seed for total_steps steps and scored by its best snapshot's final shape error.
 sac_sweep:

@@ -251,7 +251,7 @@ def test_methods_per_object_follow_long_runs() -> None:
     from pipeline.config import from_mapping, read_params
 
     section = read_params(ROOT / "params.yaml")["directreg"]
-    cfg = from_mapping(DirectRegConfig, section, "directreg", "params.yaml")
+    cfg = from_mapping(DirectRegConfig, {**section, "long_runs": False}, "directreg", "params.yaml")
     assert cfg.methods_for("A") == {"DirectReg-S": "DirectReg-S", "DirectReg-M": "DirectReg-M"}
     assert cfg.methods_for("B") == {"DirectReg-A": "DirectReg-M"}
     assert not cfg.enabled("DirectReg-L") and cfg.variant("DirectReg-AB").registered_name == "directreg-AB"
