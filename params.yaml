@@ -106,9 +106,9 @@ mbrl:
 # (src/pipeline/directreg/). Data: the simulator under uniform random actions within the action
 # bounds, episodes of T steps from the initial shape; stored as float16 offsets of N-point clouds
 # in a compressed .npz: measured on A 72 B per step at 4.5K steps (0.3 MB), 69 at 91K (6.3 MB);
-# 910K steps ~ 65 MB on disk. long_runs: true adds about 75 min on 2 cores, estimated from the
-# measured S and M rates (not run): L ~40 min to generate and train, AB and AC ~14 min each, and
-# their evaluations (~0.55 s per planning step) ~7 min; training and planning use a GPU if present.
+# 910K steps ~ 65 MB on disk. long_runs: true (the default) adds, measured on 2 cores, 16 min:
+# data L 4.2, AB 0.9, AC 1.0; training L 3.1, AB 3.9, AC 1.8; their evaluations ~1.5 (the
+# baselines stage); training and planning use a GPU if present.
 # Planning: the same MPC, optimizer, K, H and cost as Proposed, the decoded clouds in place of the
 # CSAM's predictions, no variance or stop term.
 directreg:
@@ -122,12 +122,12 @@ directreg:
   val_fraction: 0.05          # last episodes of each object held out: early stopping and the reported scores
   eval_every: 100             # one training rule for every variant: validate every 100 gradient steps,
   patience: 10                # stop after 10 validations without a lower one-step validation Chamfer,
-  max_train_s: 240            # or after 240 s of training (wall clock; 2 cores: M reaches it), keeping the best
+  max_train_s: 240            # or after 240 s of training (wall clock; on 2 cores every variant stops by patience first), keeping the best
   max_steps: 0                # cap on the gradient steps (0: none)
   seed: 0                     # training seed (weights, batches)
   data_seed: 0                # data seed: with the object and episode number, every episode's
   episode_steps: 40           # T of the random episodes (= evaluate.steps)
-  threads: 1                  # torch CPU threads for training (2 cores shared: 1 thread 0.30 s per batch, 2 threads 0.96 s)
+  threads: 1                  # torch CPU threads for training (S: 5500 batches in 173 s; 2 threads were 3x slower per batch, measured earlier)
   overcut: plane              # plane: the commanded plane cuts the target (every method's check); decoded: a decoded point
                               # moves into it. Measured on A with the earlier decoder (M, one run of 40 steps): decoded at 0.2
                               # or 0.5 mm let 13-15 cuts ruin the part (up to 0.9 mm deep; its 0.25 mm RMS error hid them), plane none
