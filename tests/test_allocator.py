@@ -38,3 +38,23 @@ def test_a_c_library_without_mallopt_is_left_alone(monkeypatch: pytest.MonkeyPat
     monkeypatch.setattr(allocator, "_STATE", {})
     monkeypatch.setattr(allocator.ctypes, "CDLL", no_library)
     assert allocator.keep_freed_memory() is False
+
+
+def test_grind_and_its_workers_keep_freed_memory(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The console script and a local worker's initializer both take the setting."""
+    import os
+    import queue
+
+    from pipeline import cli, executor
+
+    calls: list[str] = []
+    monkeypatch.setattr(cli, "keep_freed_memory", lambda: calls.append("cli") or True)
+    monkeypatch.setattr(executor, "keep_freed_memory", lambda: calls.append("worker") or True)
+    monkeypatch.setattr(cli, "app", lambda: calls.append("app"))
+    cli.main()
+    for name in executor.THREAD_VARIABLES:
+        monkeypatch.setenv(name, os.environ.get(name, "1"))  # restored after the test
+    monkeypatch.setattr(executor, "_WORKER", {})
+    monkeypatch.setattr(executor, "_exit_with", lambda parent: None)
+    executor._init_worker(1, queue.Queue(), os.getpid())
+    assert calls == ["cli", "app", "worker"]
