@@ -159,16 +159,7 @@ def test_robot_mbrl_fans_its_chains_out_over_two_workers_with_the_numbers_of_one
     )  # fmt: skip
     alone = json.loads((project / "paper-curve.json").read_text())
     fanned = json.loads((project / "fan/paper-6in-seed0.json").read_text())
-    # The same episodes, stops and data; the shape errors to the last bits of a double only: the
-    # GP fits ran in this process alone and in a worker process here, where BLAS may sum in
-    # another order (one CI run saw 1 ulp of a shape error differ).
-    assert [sorted(e) for e in fanned["learning_curve"]] == [sorted(e) for e in alone["learning_curve"]]
-    for got, want in zip(fanned["learning_curve"], alone["learning_curve"], strict=True):
-        exact = {k: v for k, v in want.items() if not isinstance(v, float)}
-        assert {k: got[k] for k in exact} == exact
-        assert {k: got[k] for k in want if k not in exact} == pytest.approx(
-            {k: v for k, v in want.items() if k not in exact}, rel=1e-12, abs=0.0
-        )
+    assert fanned["learning_curve"] == alone["learning_curve"]
     pd.testing.assert_frame_equal(
         pd.read_parquet(project / "fan/models/paper-6in-seed0/data.parquet"),
         pd.read_parquet(project / "models/paper-6in-seed0/data.parquet"),
