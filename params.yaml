@@ -341,8 +341,8 @@ robot:
   methods: [Random, Geometric, Proposed, Proposed-2in, Proposed-paper]   # Proposed-paper: its own chain (robot-mbrl-paper), the paper's planner
   overcut_tolerance_mm: 0.1   # a cut this shallow into the target is within a 3D printer's layer and sanding; deeper ruins the part
 
-# --- Documented experiments (docs/experiments.md): each entry is one whole-pipeline run of ----
-# `dvc exp run --queue -n <name> -S key=value ...` (`grind experiments queue`, then
+# --- Documented experiments (docs/experiments.md): each entry is one run of ------------------
+# `dvc exp run --queue -n <name> -S key=value ... <its group's stages>` (`grind experiments queue`, then
 # `dvc queue start -j 1`); `grind experiments collect` writes reports/experiments.json, whose
 # tables the report shows when it exists. No stage reads this section.
 # Stop at F_n = 10 V (1 + 0.15 V) = force_limit_n: V_geom 3.08 mm at 45 N, 2.54 at 35 N, 2.24 at 30 N.
@@ -355,3 +355,7 @@ robustness:
     softer: {sim.stiffness_n_per_mm: 12.0, sim.force_limit_n: 30.0}   # stop at V_geom 2.24 mm: 1.8 of the initial cuts' 4 mm range past it, not 0.9
   statistics:                 # the paper's 6 runs per method against 30
     runs30: {evaluate.runs: 30, generalize.runs_per_model: 10}   # Proposed: last 10 episodes' CSDMs x 3 seeds on A; final CSDM x 10 on B, C
+  stages:                     # the DVC stages each group's experiments run (with what they need); a group not listed runs everything
+    cells: [evaluate, generalize]       # the simulated A, B, C: some 11 min a cell on 2 cores, against 56 for the whole pipeline
+    softer: [mbrl]                      # MBRL's learning curves: some 2.5 min
+    statistics: [evaluate, generalize]  # 30 runs per method on A, B, C: some 35 min

@@ -20,7 +20,13 @@ from typer.testing import CliRunner
 
 from pipeline.cli import app
 from pipeline.errors import InputError
-from pipeline.io.dvc_experiments import collect_experiments, details_of, parse_exp_show, run_dvc
+from pipeline.io.dvc_experiments import (
+    collect_experiments,
+    details_of,
+    parse_exp_show,
+    rerun_folders,
+    run_dvc,
+)
 from pipeline.io.robustness_config import RobustnessConfig, load_config, queue_commands
 from pipeline.report.experiments import (
     experiments_table,
@@ -106,6 +112,26 @@ def test_list_values_are_written_as_yaml_flow() -> None:
     ]
 
 
+def test_a_group_with_stages_queues_them_as_targets_and_one_not_in_dvc_yaml_is_one_line(
+    tmp_path: Path,
+) -> None:
+    params = write_params(tmp_path, {**CONFIG, "stages": {"cells": ["evaluate", "generalize@B"]}})
+    (tmp_path / "dvc.yaml").write_text(
+        "stages:\n  evaluate: {cmd: a}\n  generalize:\n    foreach: [B]\n    do: {cmd: b}\n",
+        encoding="utf-8",
+    )
+    result = invoke("experiments", "queue", "--dry-run", "--params", str(params))
+    assert result.exit_code == 0, result.output
+    lines = result.stdout.splitlines()
+    assert lines[0] == "dvc exp run --queue -n stiff-0.7 -S sim.stiffness_n_per_mm=14.0 evaluate generalize@B"
+    assert lines[3].endswith("-S sim.force_limit_n=30.0")  # softer has no stages: the whole pipeline
+    (tmp_path / "dvc.yaml").write_text("stages:\n  evaluate: {cmd: a}\n", encoding="utf-8")
+    result = invoke("experiments", "queue", "--dry-run", "--params", str(params))
+    assert result.exit_code == 2 and result.stdout == ""
+    assert result.stderr.strip().count("\n") == 0
+    assert "robustness.stages.cells: no stage 'generalize@B' in dvc.yaml" in result.stderr
+
+
 @pytest.mark.parametrize(
     ("robustness", "message"),
     [
@@ -116,6 +142,9 @@ def test_list_values_are_written_as_yaml_flow() -> None:
         ({"cells": {"a": {"nosuch.key": 1}}}, "no section 'nosuch'"),
         ({"cells": {"a": {}}}, "changes nothing"),
         ({"cellz": {}}, "unknown key 'robustness.cellz'"),
+        ({"stages": {"cellz": ["evaluate"]}}, "'cellz' is not a group"),
+        ({"stages": {"cells": []}}, "must be a non-empty list"),
+        ({"stages": {"cells": ["evaluate now"]}}, "'evaluate now' is not a DVC stage name"),
     ],
 )
 def test_a_bad_config_is_one_line_naming_the_problem(
@@ -272,6 +301,42 @@ def test_details_read_the_first_episode_and_the_statistics_from_the_experiment_c
     assert details["statistics"] == {
         "A": {"Proposed": {"final_shape_error_mean": 0.9, "final_shape_error_std": 0.01, "runs": 30}}
     }
+
+
+def lock(**stages: dict[str, Any]) -> str:
+    """A dvc.lock with these stages, each ``{"params": ..., "outs": [paths]}``."""
+    entries = {
+        name: {"cmd": name, "params": e["params"], "outs": [{"path": p, "md5": "0"} for p in e["outs"]]}
+        for name, e in stages.items()
+    }
+    return yaml.safe_dump({"schema": "2.0", "stages": entries})
+
+
+def test_an_experiment_keeps_only_the_headline_of_the_stages_it_ran() -> None:
+    """stiff-0.7 ran evaluate (its dvc.lock entry changed) but not generalize@B, whose headline
+    files in its commit are still the baseline's: they measure the default cell and are left out."""
+    rows = parse_exp_show(SHOW.read_text(encoding="utf-8"))
+    stiff = next(r for r in rows if r.name == "stiff-0.7")
+    base_lock = lock(
+        evaluate={"params": {"sim": 20.0}, "outs": ["reports/headline/A", "reports/metrics/A.json"]},
+        **{"generalize@B": {"params": {"sim": 20.0}, "outs": ["reports/headline/B"]}},
+        **{"generalize@C": {"params": {"sim": 20.0}, "outs": ["reports/headline/C"]}},
+        mbrl={"params": {"sim": 20.0}, "outs": ["reports/headline/mbrl"]},
+    )
+    exp_lock = base_lock.replace("sim: 20.0", "sim: 14.0", 1)  # only evaluate's entry changes
+    files = {(BASELINE, "dvc.lock"): base_lock, (stiff.rev, "dvc.lock"): exp_lock}
+    assert rerun_folders(
+        lambda rev, path: files.get((rev, path)), stiff.rev, BASELINE, "reports/headline"
+    ) == {"A"}
+    data = collect_experiments(
+        rows, RobustnessConfig(**CONFIG), read=lambda rev, path: files.get((rev, path))
+    )
+    record = data["experiments"]["stiff-0.7"]
+    assert sorted(record["headline"]) == ["A"] and record["not_rerun"] == ["B", "C", "mbrl"]
+    assert sorted(data["experiments"]["default"]["headline"]) == ["A", "B", "C", "mbrl"]
+    assert any("B: Proposed" in s and "is not measured in stiff-0.7" in s for s in orderings(data))
+    # without a readable dvc.lock nothing can be told apart, and everything is kept
+    assert rerun_folders(lambda rev, path: None, stiff.rev, BASELINE, "reports/headline") is None
 
 
 # --- the report's tables --------------------------------------------------------------------

@@ -221,6 +221,38 @@ def details_of(
     return {"learning": learning, "statistics": statistics}
 
 
+def rerun_folders(read: ReadFile | None, rev: str, baseline: str, headline_dir: str) -> set[str] | None:
+    """The headline folders that an experiment's own stages wrote: those written by a stage whose
+    ``dvc.lock`` entry at ``rev`` differs from the one at ``baseline``. An experiment run on some
+    stages (``robustness.stages``) keeps the other stages' headline files of its baseline, which
+    measure the default cell, not its own. None where either ``dvc.lock`` cannot be read."""
+    import yaml
+
+    if read is None:
+        return None
+    locks = []
+    for commit in (rev, baseline):
+        text = read(commit, "dvc.lock")
+        try:
+            data = yaml.safe_load(text) if text is not None else None
+        except yaml.YAMLError:
+            data = None
+        if not isinstance(data, dict) or not isinstance(data.get("stages"), dict):
+            return None
+        locks.append(data["stages"])
+    ran, base = locks
+    root = PurePosixPath(headline_dir.replace("\\", "/").strip("/"))
+    folders: set[str] = set()
+    for stage, entry in ran.items():
+        if not isinstance(entry, dict) or entry == base.get(stage):
+            continue
+        for out in entry.get("outs") or []:
+            path = PurePosixPath(str(out.get("path", "") if isinstance(out, dict) else "").removeprefix("./"))
+            if len(path.parts) > len(root.parts) and path.parts[: len(root.parts)] == root.parts:
+                folders.add(path.parts[len(root.parts)])
+    return folders
+
+
 def _record(
     row: ShownExp,
     overrides: Mapping[str, Any],
@@ -231,6 +263,9 @@ def _record(
     curves_dir: str,
 ) -> dict[str, Any]:
     headline = headline_of(row.metrics, headline_dir)
+    kept = None if group is None else rerun_folders(read, row.rev, row.baseline, headline_dir)
+    not_rerun = sorted(set(headline) - kept) if kept is not None else []
+    headline = {f: stems for f, stems in headline.items() if f not in not_rerun}
     return {
         "group": group,
         "rev": row.rev,
@@ -239,6 +274,7 @@ def _record(
         "configured": dict(overrides),
         "overrides": {k: find_key(row.params, k)[1] for k in overrides},
         "headline": headline,
+        "not_rerun": not_rerun,
         **details_of(row.rev, headline, read, metrics_dir, curves_dir),
     }
 
@@ -262,7 +298,8 @@ def collect_experiments(
     run), else the workspace; each configured name takes its newest successful experiment.
     Returns ``{"groups": {group: [names]}, "experiments": {"default" | name: record},
     "missing": {name: why}}``, a record being ``{"group", "rev", "baseline", "created",
-    "configured", "overrides", "headline": {folder: {stem: {key: value}}}, "learning":
+    "configured", "overrides", "headline": {folder: {stem: {key: value}}}, "not_rerun":
+    [folders of the baseline's stages that the experiment did not run, left out of its headline], "learning":
     {seed-alpha: {"first", "first_stops", "final", "stops", "episodes"}}, "statistics":
     {object: {method: {...}}}}``.
     """

@@ -25,6 +25,9 @@ GROUPS = ("cells", "softer", "statistics")
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 """An experiment name DVC accepts as a Git ref component (no spaces, slashes or ``..``)."""
 
+_STAGE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]*(@[A-Za-z0-9._-]+)?$")
+"""A DVC stage name as a target: ``evaluate``, ``generalize`` (every item) or ``generalize@B``."""
+
 
 @dataclass(frozen=True)
 class RobustnessConfig:
@@ -36,9 +39,21 @@ class RobustnessConfig:
     """A softer cell with a lower force limit: MBRL's first episode."""
     statistics: dict[str, dict[str, Any]] = field(default_factory=dict)
     """The default cell with more runs per method."""
+    stages: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    """Group -> the DVC stages its experiments run (``dvc exp run`` targets, with what they depend
+    on); a group not listed runs the whole pipeline."""
 
     def validate(self) -> None:
-        """Raise ValueError for a bad name, a name used twice or an override not of ``section.key``."""
+        """Raise ValueError for a bad name, a name used twice, an override not of ``section.key``
+        or a ``stages`` entry that is not a group with a list of stage names."""
+        for group, targets in self.stages.items():
+            if group not in GROUPS:
+                raise ValueError(f"robustness.stages: '{group}' is not a group ({', '.join(GROUPS)})")
+            if not targets:
+                raise ValueError(f"robustness.stages.{group} must be a non-empty list of DVC stage names")
+            for target in targets:
+                if not isinstance(target, str) or not _STAGE.match(target):
+                    raise ValueError(f"robustness.stages.{group}: '{target}' is not a DVC stage name")
         seen: set[str] = set()
         for group in GROUPS:
             for name, overrides in getattr(self, group).items():
@@ -56,13 +71,18 @@ class RobustnessConfig:
                     if isinstance(value, dict) or value is None:
                         raise ValueError(f"{where}.{key} must be a number, string, bool or list")
 
+    def targets(self, group: str) -> list[str]:
+        """The DVC stages an experiment of ``group`` runs; empty: the whole pipeline."""
+        return list(self.stages.get(group, []))
+
     def experiments(self) -> dict[str, tuple[str, dict[str, Any]]]:
         """Name -> (group, overrides), every group in :data:`GROUPS` order."""
         return {name: (g, dict(o)) for g in GROUPS for name, o in getattr(self, g).items()}
 
 
 def load_config(params: Path) -> RobustnessConfig:
-    """The ``robustness`` section, each override's section checked against the params file."""
+    """The ``robustness`` section, each override's section checked against the params file and
+    each of ``stages`` against the stages of the ``dvc.yaml`` beside it, where there is one."""
     from pipeline.config import from_mapping, read_params
 
     data = read_params(params)
@@ -72,7 +92,27 @@ def load_config(params: Path) -> RobustnessConfig:
             section = str(key).split(".", 1)[0]
             if not isinstance(data.get(section), dict):
                 raise InputError(f"robustness.{group}.{name}: no section '{section}' to set {key} in", params)
+    known = dvc_stages(params.parent / "dvc.yaml")
+    for group, targets in cfg.stages.items():
+        for target in targets:
+            if known is not None and target.split("@", 1)[0] not in known:
+                raise InputError(f"robustness.stages.{group}: no stage '{target}' in dvc.yaml", params)
     return cfg
+
+
+def dvc_stages(dvc_yaml: Path) -> set[str] | None:
+    """The stage names of ``dvc.yaml`` (a foreach or matrix stage by its own name); None where
+    there is no such file or it does not parse."""
+    import yaml
+
+    if not dvc_yaml.is_file():
+        return None
+    try:
+        data = yaml.safe_load(dvc_yaml.read_text(encoding="utf-8"))
+    except yaml.YAMLError:
+        return None
+    stages = data.get("stages") if isinstance(data, dict) else None
+    return set(stages) if isinstance(stages, dict) else None
 
 
 def find_key(params: Mapping[str, Any], key: str) -> tuple[bool, Any]:
@@ -101,8 +141,9 @@ def set_param(key: str, value: Any, params: Mapping[str, Any]) -> str:
 def queue_commands(
     cfg: RobustnessConfig, params: Mapping[str, Any], names: Sequence[str] | None = None
 ) -> list[list[str]]:
-    """One ``dvc exp run --queue -n <name> -S key=value ...`` argument list per experiment
-    (``names``: those, in that order; default: all), against the params file's contents ``params``."""
+    """One ``dvc exp run --queue -n <name> -S key=value ... [stage ...]`` argument list per
+    experiment (``names``: those, in that order; default: all), against the params file's contents
+    ``params``; the stages are its group's :meth:`RobustnessConfig.targets`."""
     known = cfg.experiments()
     chosen = list(known) if not names else list(names)
     unknown = [n for n in chosen if n not in known]
@@ -110,6 +151,7 @@ def queue_commands(
         raise InputError(f"no experiment '{unknown[0]}' in robustness (known: {', '.join(known)})")
     commands = []
     for name in chosen:
-        settings = [a for k, v in known[name][1].items() for a in ("-S", set_param(k, v, params))]
-        commands.append(["dvc", "exp", "run", "--queue", "-n", name, *settings])
+        group, overrides = known[name]
+        settings = [a for k, v in overrides.items() for a in ("-S", set_param(k, v, params))]
+        commands.append(["dvc", "exp", "run", "--queue", "-n", name, *settings, *cfg.targets(group)])
     return commands
