@@ -24,9 +24,9 @@ from pipeline.io.dvc_experiments import (
     collect_experiments,
     details_of,
     parse_exp_show,
-    rerun_folders,
     run_dvc,
 )
+from pipeline.io.rerun_stages import headline_folders, rerun_stages, stage_times
 from pipeline.io.robustness_config import RobustnessConfig, load_config, queue_commands
 from pipeline.report.experiments import (
     experiments_table,
@@ -34,6 +34,7 @@ from pipeline.report.experiments import (
     orderings,
     robustness_table,
     runs30_table,
+    unmeasured,
 )
 
 DATA = Path(__file__).resolve().parent / "data"
@@ -317,26 +318,41 @@ def test_an_experiment_keeps_only_the_headline_of_the_stages_it_ran() -> None:
     files in its commit are still the baseline's: they measure the default cell and are left out."""
     rows = parse_exp_show(SHOW.read_text(encoding="utf-8"))
     stiff = next(r for r in rows if r.name == "stiff-0.7")
+    evaluate_outs = ["reports/headline/A", "reports/metrics/A.json", "reports/timings/evaluate.json"]
     base_lock = lock(
-        evaluate={"params": {"sim": 20.0}, "outs": ["reports/headline/A", "reports/metrics/A.json"]},
+        evaluate={"params": {"sim": 20.0}, "outs": evaluate_outs},
         **{"generalize@B": {"params": {"sim": 20.0}, "outs": ["reports/headline/B"]}},
         **{"generalize@C": {"params": {"sim": 20.0}, "outs": ["reports/headline/C"]}},
         mbrl={"params": {"sim": 20.0}, "outs": ["reports/headline/mbrl"]},
     )
     exp_lock = base_lock.replace("sim: 20.0", "sim: 14.0", 1)  # only evaluate's entry changes
-    files = {(BASELINE, "dvc.lock"): base_lock, (stiff.rev, "dvc.lock"): exp_lock}
-    assert rerun_folders(
-        lambda rev, path: files.get((rev, path)), stiff.rev, BASELINE, "reports/headline"
-    ) == {"A"}
-    data = collect_experiments(
-        rows, RobustnessConfig(**CONFIG), read=lambda rev, path: files.get((rev, path))
-    )
+    timing = {"stage": "evaluate", "seconds": 184.3, "compute": {"workers": 2, "threads_per_worker": 1}}
+    files = {
+        (BASELINE, "dvc.lock"): base_lock,
+        (stiff.rev, "dvc.lock"): exp_lock,
+        (stiff.rev, "reports/timings/evaluate.json"): json.dumps(timing),
+    }
+
+    def read(rev: str, path: str) -> str | None:
+        return files.get((rev, path))
+
+    ran = rerun_stages(read, stiff.rev, BASELINE)
+    assert ran == {"evaluate": evaluate_outs}
+    assert headline_folders(ran, "reports/headline") == {"A"}
+    assert stage_times(read, stiff.rev, ran, "reports/timings") == {
+        "evaluate": {"seconds": 184.3, "workers": 2, "threads_per_worker": 1}
+    }
+    data = collect_experiments(rows, RobustnessConfig(**CONFIG), read=read)
     record = data["experiments"]["stiff-0.7"]
     assert sorted(record["headline"]) == ["A"] and record["not_rerun"] == ["B", "C", "mbrl"]
+    assert record["stages"] == ["evaluate"] and record["stage_times"]["evaluate"]["seconds"] == 184.3
     assert sorted(data["experiments"]["default"]["headline"]) == ["A", "B", "C", "mbrl"]
-    assert any("B: Proposed" in s and "is not measured in stiff-0.7" in s for s in orderings(data))
+    assert data["experiments"]["default"]["stages"] is None
+    assert any(s.startswith("B: Proposed") and "is not measured in stiff-0.7" in s for s in orderings(data))
     # without a readable dvc.lock nothing can be told apart, and everything is kept
-    assert rerun_folders(lambda rev, path: None, stiff.rev, BASELINE, "reports/headline") is None
+    assert rerun_stages(lambda rev, path: None, stiff.rev, BASELINE) is None
+    limit = data["experiments"]["limit-35N"]
+    assert limit["not_rerun"] == [] and limit["stages"] is None
 
 
 # --- the report's tables --------------------------------------------------------------------
@@ -394,6 +410,16 @@ def test_orderings_name_the_cell_where_one_flips() -> None:
     assert len(sentences) == 6  # 3 pairs with Proposed x 2 objects
 
 
+def test_an_object_no_cell_measured_is_named_and_left_out_of_the_table_and_orderings() -> None:
+    data = hand_made()
+    data["experiments"]["default"]["headline"]["baselines-A"] = {"DirectReg-M": {"final": 0.95}}
+    assert unmeasured(data) == ["baselines-A"]
+    assert "baselines-A" not in set(robustness_table(data).object)
+    assert not [s for s in orderings(data) if s.startswith("baselines-A")]
+    data["experiments"]["stiff-0.7"]["headline"]["baselines-A"] = {"DirectReg-M": {"final": 0.97}}
+    assert unmeasured(data) == [] and "baselines-A" in set(robustness_table(data).object)
+
+
 def test_nothing_to_say_before_any_cell_has_run() -> None:
     data = hand_made()
     data["experiments"] = {"default": data["experiments"]["default"]}
@@ -440,8 +466,13 @@ def test_first_episode_table_per_experiment_and_alpha() -> None:
     assert len(table) == 6
     assert table.iloc[-1].to_dict() == {
         "experiment": "runs30", "group": "statistics", "changes": "—", "state": "experiment failed",
-        "commit": "—", "created": "—",
+        "commit": "—", "created": "—", "stages run": "—", "stage time [min]": "—", "workers": "—",
     }  # fmt: skip
+    times = {"evaluate": {"seconds": 120.0, "workers": 2}, "mbrl": {"seconds": 60.0, "workers": 2}}
+    data["experiments"]["softer"].update(stages=["evaluate", "mbrl"], stage_times=times)
+    row = experiments_table(data).set_index("experiment").loc["softer"]
+    assert (row["stages run"], row["stage time [min]"], row["workers"]) == ("evaluate, mbrl", "3", "2")
+    assert experiments_table(data).set_index("experiment").loc["default", "stages run"] == "every stage"
 
 
 def test_a_flip_without_a_p_value_says_whether_the_95_percent_intervals_overlap() -> None:

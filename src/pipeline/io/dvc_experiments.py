@@ -11,12 +11,13 @@ from __future__ import annotations
 import json
 import shlex
 import subprocess
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 from typing import Any
 
 from pipeline.errors import InputError
+from pipeline.io.rerun_stages import ReadFile, all_stages, headline_folders, rerun_stages, stage_times
 from pipeline.io.robustness_config import GROUPS, RobustnessConfig, find_key
 
 STATISTICS_KEYS = (
@@ -32,10 +33,6 @@ STATISTICS_KEYS = (
     "p_value_steps_vs_proposed",
 )
 """What ``collect`` keeps of each method's full metrics (``reports/metrics/<object>.json``)."""
-
-
-ReadFile = Callable[[str, str], str | None]
-"""``read(rev, path)``: the text of a repository file at a revision (``"workspace"``: on disk), or None."""
 
 
 def last_line(text: str) -> str:
@@ -221,38 +218,6 @@ def details_of(
     return {"learning": learning, "statistics": statistics}
 
 
-def rerun_folders(read: ReadFile | None, rev: str, baseline: str, headline_dir: str) -> set[str] | None:
-    """The headline folders that an experiment's own stages wrote: those written by a stage whose
-    ``dvc.lock`` entry at ``rev`` differs from the one at ``baseline``. An experiment run on some
-    stages (``robustness.stages``) keeps the other stages' headline files of its baseline, which
-    measure the default cell, not its own. None where either ``dvc.lock`` cannot be read."""
-    import yaml
-
-    if read is None:
-        return None
-    locks = []
-    for commit in (rev, baseline):
-        text = read(commit, "dvc.lock")
-        try:
-            data = yaml.safe_load(text) if text is not None else None
-        except yaml.YAMLError:
-            data = None
-        if not isinstance(data, dict) or not isinstance(data.get("stages"), dict):
-            return None
-        locks.append(data["stages"])
-    ran, base = locks
-    root = PurePosixPath(headline_dir.replace("\\", "/").strip("/"))
-    folders: set[str] = set()
-    for stage, entry in ran.items():
-        if not isinstance(entry, dict) or entry == base.get(stage):
-            continue
-        for out in entry.get("outs") or []:
-            path = PurePosixPath(str(out.get("path", "") if isinstance(out, dict) else "").removeprefix("./"))
-            if len(path.parts) > len(root.parts) and path.parts[: len(root.parts)] == root.parts:
-                folders.add(path.parts[len(root.parts)])
-    return folders
-
-
 def _record(
     row: ShownExp,
     overrides: Mapping[str, Any],
@@ -261,11 +226,15 @@ def _record(
     read: ReadFile | None,
     metrics_dir: str,
     curves_dir: str,
+    timings_dir: str,
 ) -> dict[str, Any]:
     headline = headline_of(row.metrics, headline_dir)
-    kept = None if group is None else rerun_folders(read, row.rev, row.baseline, headline_dir)
+    ran = None if group is None else rerun_stages(read, row.rev, row.baseline)
+    kept = None if ran is None else headline_folders(ran, headline_dir)
     not_rerun = sorted(set(headline) - kept) if kept is not None else []
     headline = {f: stems for f, stems in headline.items() if f not in not_rerun}
+    timed = all_stages(read, row.rev) if group is None else ran
+    times = stage_times(read, row.rev, timed or {}, timings_dir)
     return {
         "group": group,
         "rev": row.rev,
@@ -275,6 +244,8 @@ def _record(
         "overrides": {k: find_key(row.params, k)[1] for k in overrides},
         "headline": headline,
         "not_rerun": not_rerun,
+        "stages": sorted(ran) if ran is not None else None,
+        "stage_times": times,
         **details_of(row.rev, headline, read, metrics_dir, curves_dir),
     }
 
@@ -291,6 +262,7 @@ def collect_experiments(
     read: ReadFile | None = None,
     metrics_dir: str = "reports/metrics",
     curves_dir: str = "reports/mbrl",
+    timings_dir: str = "reports/timings",
 ) -> dict[str, Any]:
     """The contents of ``reports/experiments.json``.
 
@@ -299,7 +271,9 @@ def collect_experiments(
     Returns ``{"groups": {group: [names]}, "experiments": {"default" | name: record},
     "missing": {name: why}}``, a record being ``{"group", "rev", "baseline", "created",
     "configured", "overrides", "headline": {folder: {stem: {key: value}}}, "not_rerun":
-    [folders of the baseline's stages that the experiment did not run, left out of its headline], "learning":
+    [folders of the stages the experiment did not run, left out of its headline], "stages": [the stages
+    it ran] (None for the default run, or where dvc.lock cannot be read), "stage_times": {stage:
+    {"seconds", "workers", ...}} (of every stage for the default run), "learning":
     {seed-alpha: {"first", "first_stops", "final", "stops", "episodes"}}, "statistics":
     {object: {method: {...}}}}``.
     """
@@ -311,7 +285,9 @@ def collect_experiments(
     if default is None:
         missing["default"] = "no baseline commit or workspace with headline metrics"
     else:
-        experiments["default"] = _record(default, {}, None, headline_dir, read, metrics_dir, curves_dir)
+        experiments["default"] = _record(
+            default, {}, None, headline_dir, read, metrics_dir, curves_dir, timings_dir
+        )
     for name, (group, overrides) in cfg.experiments().items():
         candidates = [r for r in rows if r.kind == "experiment" and r.name == name]
         best = _newest(candidates)
@@ -319,7 +295,9 @@ def collect_experiments(
             states = sorted({r.state for r in candidates})
             missing[name] = f"experiment {', '.join(states)}" if states else "not run"
             continue
-        experiments[name] = _record(best, overrides, group, headline_dir, read, metrics_dir, curves_dir)
+        experiments[name] = _record(
+            best, overrides, group, headline_dir, read, metrics_dir, curves_dir, timings_dir
+        )
     groups = {g: list(getattr(cfg, g)) for g in GROUPS}
     return {"groups": groups, "experiments": experiments, "missing": missing}
 

@@ -171,8 +171,9 @@ def robustness_items(data: Mapping[str, Any] | None) -> list[Item]:
     items: list[Item] = [
         TextItem(
             "The stop model's regularisation and the MPC's prices were chosen on the default simulated cell. "
-            "Each alternative cell is a whole-pipeline experiment (docs/experiments.md: `grind experiments "
-            "queue`, `dvc queue start`, then `grind experiments collect`)."
+            "Each alternative cell is a DVC experiment that runs the stages `robustness.stages` names "
+            "for its group, with what they depend on (docs/experiments.md: `grind experiments queue`, "
+            "`dvc queue start`, then `grind experiments collect`)."
         )
     ]
     if not data:
@@ -183,10 +184,26 @@ def robustness_items(data: Mapping[str, Any] | None) -> list[Item]:
                 missing=True,
             ),
         ]
+    items.append(
+        TableItem(
+            "experiments", "The experiments, what they ran and how long", experiments.experiments_table(data)
+        )
+    )
+    left_out = experiments.unmeasured(data)
+    if left_out:
+        items.append(
+            TextItem(
+                "Not measured in any alternative cell (their stages were not run there): "
+                f"{', '.join(left_out)}."
+            )
+        )
     table = experiments.robustness_table(data)
     items += [TextItem(line) for line in experiments.orderings(data)]
     items.append(TableItem("robustness", "Final shape error per method and cell", table))
     runs30 = experiments.runs30_table(data)
     if runs30 is not None and not runs30.empty:
         items.append(TableItem("runs30", "The 30-run experiment", runs30))
+    first = experiments.first_episode_table(data)
+    if not first.empty:
+        items.append(TableItem("first-episode", "MBRL's first episode on the softer cell", first))
     return items

@@ -61,6 +61,18 @@ def _sim_objects(data: Experiments) -> list[str]:
     return [f for f in _headline(data, DEFAULT) if not f.startswith(("mbrl", "robot-"))]
 
 
+def _measured(data: Experiments, cells: Sequence[str]) -> list[str]:
+    """The default run's simulated objects that at least one of ``cells`` measured."""
+    return [obj for obj in _sim_objects(data) if any(_headline(data, n).get(obj) for n in cells)]
+
+
+def unmeasured(data: Experiments, groups: Sequence[str] = ("cells",)) -> list[str]:
+    """The default run's simulated objects (headline folders) that no experiment of ``groups``
+    measured: their stages were not among those the experiments ran (``robustness.stages``)."""
+    cells = [n for g in groups for n in present(data, g)]
+    return [obj for obj in _sim_objects(data) if cells and obj not in _measured(data, cells)]
+
+
 def _value(data: Experiments, name: str, obj: str, method: str, key: str = "final") -> float | None:
     entry = _headline(data, name).get(obj, {}).get(method)
     return _num(entry.get(key)) if isinstance(entry, Mapping) else None
@@ -81,9 +93,32 @@ def _changes(record: Mapping[str, Any]) -> str:
     return ", ".join(f"{k} = {v}" for k, v in overrides.items()) or "params.yaml as committed"
 
 
+def _stage_minutes(record: Mapping[str, Any]) -> str:
+    times = record.get("stage_times") or {}
+    seconds = [_num(t.get("seconds")) for t in times.values() if isinstance(t, Mapping)]
+    total = sum(s for s in seconds if s is not None)
+    return fmt(total / 60.0) if times else DASH
+
+
+def _workers(record: Mapping[str, Any]) -> str:
+    times = record.get("stage_times") or {}
+    counts = sorted(
+        {str(t.get("workers")) for t in times.values() if isinstance(t, Mapping) and "workers" in t}
+    )
+    return ", ".join(counts) or DASH
+
+
+def _stages_run(record: Mapping[str, Any]) -> str:
+    stages = record.get("stages")
+    if stages is None:
+        return "every stage" if record.get("group") is None else DASH
+    return ", ".join(stages) or "none (all restored from the cache)"
+
+
 def experiments_table(data: Experiments) -> pd.DataFrame:
     """One row per experiment: its group, what it changes, its state (collected, or why not:
-    queued, failed, not run), its commit and when it ran."""
+    queued, failed, not run), its commit, when it ran, the stages it ran, their stage times
+    added up (minutes) and the worker processes they ran on."""
     group_of = {n: g for g, names in data.get("groups", {}).items() for n in names}
     rows = []
     for name, record in data.get("experiments", {}).items():
@@ -95,6 +130,9 @@ def experiments_table(data: Experiments) -> pd.DataFrame:
                 "state": "collected",
                 "commit": str(record.get("rev") or DASH)[:7],
                 "created": str(record.get("created") or DASH)[:16],
+                "stages run": _stages_run(record),
+                "stage time [min]": _stage_minutes(record),
+                "workers": _workers(record),
             }
         )
     for name, why in data.get("missing", {}).items():
@@ -106,6 +144,9 @@ def experiments_table(data: Experiments) -> pd.DataFrame:
                 "state": str(why),
                 "commit": DASH,
                 "created": DASH,
+                "stages run": DASH,
+                "stage time [min]": DASH,
+                "workers": DASH,
             }
         )
     return pd.DataFrame(rows)
@@ -120,7 +161,7 @@ def robustness_table(
     if not cells or DEFAULT not in data.get("experiments", {}):
         return pd.DataFrame()
     rows = []
-    for obj in _sim_objects(data):
+    for obj in _measured(data, cells):
         for method in _methods(data, [DEFAULT, *cells], obj):
             row = {"object": obj, "method": method}
             row.update({name: fmt(_value(data, name, obj, method, key)) for name in [DEFAULT, *cells]})
@@ -189,7 +230,7 @@ def orderings(
     if not cells or DEFAULT not in data.get("experiments", {}):
         return []
     sentences = []
-    for obj in _sim_objects(data):
+    for obj in _measured(data, cells):
         methods = _methods(data, [DEFAULT], obj)
         for a, b in pairs if pairs is not None else _pairs(methods):
             va, vb = _value(data, DEFAULT, obj, a, key), _value(data, DEFAULT, obj, b, key)
@@ -238,7 +279,7 @@ def runs30_table(data: Experiments, name: str | None = None) -> pd.DataFrame:
     if chosen is None or chosen not in data.get("experiments", {}) or DEFAULT not in data["experiments"]:
         return pd.DataFrame()
     rows = []
-    for obj in _sim_objects(data):
+    for obj in _measured(data, [chosen]):
         for method in _methods(data, [DEFAULT, chosen], obj):
             row: dict[str, str] = {"object": obj, "method": method}
             for run in (DEFAULT, chosen):

@@ -43,11 +43,6 @@ from pipeline.io.dvc_experiments import (
 from pipeline.io.robustness_config import load_config, queue_commands
 from pipeline.stages.command import fail_cleanly
 
-# --- collect: parsing `dvc exp show --json` -------------------------------------------------
-
-
-# --- collect: what the report needs ---------------------------------------------------------
-
 
 class Action(enum.StrEnum):
     """What ``grind experiments`` does."""
@@ -72,6 +67,7 @@ def command(
     headline_dir: str = typer.Option("reports/headline", help="collect: the headline metrics folder."),
     metrics_dir: str = typer.Option("reports/metrics", help="collect: the full metrics folder."),
     curves_dir: str = typer.Option("reports/mbrl", help="collect: the MBRL learning-curve folder."),
+    timings_dir: str = typer.Option("reports/timings", help="collect: the stage-time folder."),
 ) -> None:
     """Queue the robustness experiments (`dvc exp run --queue`), or collect their headline metrics."""
     cfg = load_config(params)
@@ -102,7 +98,9 @@ def command(
     else:
         text = run_dvc(["dvc", "exp", "show", "--json", *(["--all-commits"] if all_commits else [])], root)
         read = git_reader(root)
-    collected = collect_experiments(parse_exp_show(text), cfg, headline_dir, read, metrics_dir, curves_dir)
+    collected = collect_experiments(
+        parse_exp_show(text), cfg, headline_dir, read, metrics_dir, curves_dir, timings_dir
+    )
     for line in mismatches(collected):
         console.print(f"experiments: warning: {line}")
     write_json_atomic(out, collected)
