@@ -90,6 +90,9 @@ def stage_times(
             except json.JSONDecodeError:
                 data = None
             if isinstance(data, dict) and isinstance(data.get("seconds"), (int, float)):
-                compute = data.get("compute") if isinstance(data.get("compute"), dict) else {}
-                times[stage] = {"seconds": float(data["seconds"]), **compute}
+                compute = data.get("compute")
+                times[stage] = {
+                    "seconds": float(data["seconds"]),
+                    **(compute if isinstance(compute, dict) else {}),
+                }
     return times
