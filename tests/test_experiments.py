@@ -469,9 +469,14 @@ def test_first_episode_table_per_experiment_and_alpha() -> None:
         "commit": "—", "created": "—", "stages run": "—", "stage time [min]": "—", "workers": "—",
     }  # fmt: skip
     times = {"evaluate": {"seconds": 120.0, "workers": 2}, "mbrl": {"seconds": 60.0, "workers": 2}}
-    data["experiments"]["softer"].update(stages=["evaluate", "mbrl"], stage_times=times)
+    stages = ["collect@0", "collect@1", "evaluate", "mbrl"]
+    data["experiments"]["softer"].update(stages=stages, stage_times=times)
     row = experiments_table(data).set_index("experiment").loc["softer"]
-    assert (row["stages run"], row["stage time [min]"], row["workers"]) == ("evaluate, mbrl", "3", "2")
+    assert (row["stages run"], row["stage time [min]"], row["workers"]) == (
+        "collect x2, evaluate, mbrl",
+        "3",
+        "2",
+    )
     assert experiments_table(data).set_index("experiment").loc["default", "stages run"] == "every stage"
 
 

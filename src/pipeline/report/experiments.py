@@ -112,7 +112,11 @@ def _stages_run(record: Mapping[str, Any]) -> str:
     stages = record.get("stages")
     if stages is None:
         return "every stage" if record.get("group") is None else DASH
-    return ", ".join(stages) or "none (all restored from the cache)"
+    counts: dict[str, int] = {}
+    for stage in stages:  # a foreach or matrix stage once, with its count: `collect x3`
+        counts[stage.split("@", 1)[0]] = counts.get(stage.split("@", 1)[0], 0) + 1
+    names = [name if n == 1 else f"{name} x{n}" for name, n in counts.items()]
+    return ", ".join(names) or "none (all restored from the cache)"
 
 
 def experiments_table(data: Experiments) -> pd.DataFrame:
