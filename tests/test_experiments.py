@@ -262,6 +262,31 @@ def test_collect_without_dvc_on_the_path_is_one_line(tmp_path: Path, monkeypatch
     assert result.stderr.strip() == "error: 'dvc' not found on PATH (activate the .venv, or install dvc)"
 
 
+def test_collect_from_dvc_names_the_missing_ones_and_says_how_to_find_older_ones(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Without --all-commits DVC shows only the current commit's experiments; collect says so
+    when some are missing, and asks DVC for every commit's with the flag."""
+    import pipeline.stages.experiments as stage
+
+    asked: list[list[str]] = []
+
+    def fake_dvc(args: list[str], cwd: Path | None = None) -> str:
+        asked.append(list(args))
+        return SHOW.read_text(encoding="utf-8")
+
+    monkeypatch.setattr(stage, "run_dvc", fake_dvc)
+    monkeypatch.setattr(stage, "git_reader", lambda root: lambda rev, path: None)
+    params, out = write_params(tmp_path), tmp_path / "experiments.json"
+    result = invoke("experiments", "collect", "--params", str(params), "--out", str(out))
+    assert result.exit_code == 0, result.output
+    assert "not there: noise-0.15, softer, runs30" in result.stderr and "add --all-commits" in result.stderr
+    assert asked == [["dvc", "exp", "show", "--json"]]
+    result = invoke("experiments", "collect", "--params", str(params), "--out", str(out), "--all-commits")
+    assert result.exit_code == 0 and "add --all-commits" not in result.stderr
+    assert asked[-1] == ["dvc", "exp", "show", "--json", "--all-commits"]
+
+
 def test_a_failing_dvc_command_reports_its_last_line() -> None:
     with pytest.raises(InputError, match=r"failed: ERROR: not a dvc repository$"):
         run_dvc([sys.executable, "-c", "import sys; sys.exit('warning: x\\nERROR: not a dvc repository')"])

@@ -110,3 +110,8 @@ def command(
         + (f" ({', '.join(found)})" if found else "")
         + (f"; not there: {', '.join(collected['missing'])}" if collected["missing"] else "")
     )
+    if collected["missing"] and not all_commits and from_json is None:
+        console.print(
+            "experiments: DVC lists only the experiments of the current commit; for those queued "
+            "before it, add --all-commits"
+        )
