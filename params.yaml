@@ -356,6 +356,6 @@ robustness:
   statistics:                 # the paper's 6 runs per method against 30
     runs30: {evaluate.runs: 30, generalize.runs_per_model: 10}   # Proposed: last 10 episodes' CSDMs x 3 seeds on A; final CSDM x 10 on B, C
   stages:                     # the DVC stages each group's experiments run (with what they need); a group not listed runs everything
-    cells: [evaluate, generalize]       # the simulated A, B, C: some 11 min a cell on 2 cores, against 56 for the whole pipeline
-    softer: [mbrl]                      # MBRL's learning curves: some 2.5 min
-    statistics: [evaluate, generalize]  # 30 runs per method on A, B, C: some 35 min
+    cells: [evaluate, generalize]       # the simulated A, B, C: 15.5-17 min a cell on 2 cores (measured), against ~56 for every stage
+    softer: [mbrl]                      # MBRL's learning curves: 3.5 min
+    statistics: [evaluate, generalize]  # 30 runs per method on A, B, C: 35 min

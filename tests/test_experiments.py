@@ -514,3 +514,32 @@ def test_a_flip_without_a_p_value_says_whether_the_95_percent_intervals_overlap(
         "A: Geometric < Random on the default cell flips in noise-0.15 "
         "(1.45 vs 1.4, 95 % intervals overlap); holds in stiff-0.7 and limit-35N."
     )
+
+
+# --- the committed experiments --------------------------------------------------------------
+
+
+def test_the_committed_experiments_ran_what_params_yaml_configures() -> None:
+    """reports/experiments.json holds every documented experiment, each run with the settings
+    params.yaml gives it, on the stages robustness.stages names, and the report's tables of them."""
+    from pipeline.report.beyond import robustness_items
+    from pipeline.report.experiments import load_experiments
+
+    root = Path(__file__).resolve().parents[1]
+    data = load_experiments(root / "reports/experiments.json")
+    assert data is not None and data["missing"] == {}
+    cfg = load_config(root / "params.yaml")
+    for name, (group, overrides) in cfg.experiments().items():
+        record = data["experiments"][name]
+        assert record["group"] == group and record["overrides"] == overrides == record["configured"]
+        ran = {stage.split("@", 1)[0] for stage in record["stages"]}
+        assert set(cfg.targets(group)) <= ran, name
+        assert all(t["seconds"] > 0 and t["workers"] >= 1 for t in record["stage_times"].values())
+    for name in cfg.cells:
+        assert {"A", "B", "C"} <= set(data["experiments"][name]["headline"]), name
+    runs30 = data["experiments"]["runs30"]["statistics"]["A"]["Proposed"]
+    assert runs30["runs"] == 30
+    assert data["experiments"]["default"]["statistics"]["A"]["Proposed"]["runs"] == 6
+    assert len(data["experiments"]["softer"]["learning"]) == len(data["experiments"]["default"]["learning"])
+    ids = {item.id for item in robustness_items(data) if hasattr(item, "id")}
+    assert {"experiments", "robustness", "runs30", "first-episode"} <= ids
