@@ -1,10 +1,11 @@
 """params.yaml section ``robustness`` (the documented DVC experiments) and the ``dvc exp run
 --queue`` commands that queue them.
 
-The experiments (docs/experiments.md) are whole-pipeline runs of ``dvc exp run`` with a few
-params changed, in three groups: ``cells`` (alternative simulation cells), ``softer`` (a softer
-robot with a lower force limit, for MBRL's first episode) and ``statistics`` (the default cell
-with 30 runs per method instead of the paper's 6).
+The experiments (docs/experiments.md) are runs of ``dvc exp run`` with a few params changed, in
+three groups: ``cells`` (alternative simulation cells), ``softer`` (a softer robot with a lower
+force limit, for MBRL's first episode) and ``statistics`` (the default cell with 30 runs per
+method instead of the paper's 6). ``stages`` names the DVC stages each group runs (with what they
+depend on); a group without an entry runs the whole pipeline.
 """
 
 from __future__ import annotations

@@ -72,7 +72,7 @@ class ReportInputs:
     planners: dict[str, Any] | None = None
     """``reports/metrics/planners.json`` (``None``: not written)."""
     experiments: dict[str, Any] | None = None
-    """``reports/experiments.json``, the collected whole-pipeline experiments (``None``: none)."""
+    """``reports/experiments.json``, the collected DVC experiments (``None``: none)."""
     sac_sweep: dict[str, Any] | None = None
     """``reports/sac/sweep.json``, MFRL-SAC's settings compared (``None``: not run)."""
     sac_curve: pd.DataFrame | None = None

@@ -1,7 +1,8 @@
 """``grind experiments``: queue the documented DVC experiments and collect their headline metrics.
 
-The experiments (params.yaml section ``robustness``, docs/experiments.md) are whole-pipeline runs
-of ``dvc exp run`` with a few params changed, in three groups:
+The experiments (params.yaml section ``robustness``, docs/experiments.md) are runs of
+``dvc exp run`` with a few params changed, on the stages ``robustness.stages`` names for their
+group (by default the simulated comparison, or MBRL alone), in three groups:
 
 ``cells``
     alternative simulation cells (a softer robot, a lower force limit, more deviation noise):
