@@ -143,56 +143,36 @@ def test_robot_mbrl_fans_its_chains_out_over_two_workers_with_the_numbers_of_one
     project: Path,
 ) -> None:
     """Two chains at once on two worker processes (one thread each), every path a template: the
-    paper chain's learning curve and training data are those it has alone, in the stage's own
-    process, and each chain is one MLflow run written by the stage's own process.
-
-    The chain alone runs in a fresh ``grind`` process, as a user runs it. Run inside this test
-    session instead, it inherits the libraries earlier tests loaded with their own thread counts
-    (an OpenMP runtime started before ``set_threads`` can limit it): on a fresh CI clone its
-    measured first-episode shape error then came out 1 ulp off the workers'."""
+    paper chain's learning curve and training data are those it had alone in this process (the
+    test above), and each chain is one MLflow run written by the stage's own process."""
     import json
-    import subprocess
-    import sys
+
+    import mlflow
 
     params = yaml.safe_load((project / "params.yaml").read_text())
     params["compute"] = {"workers": 2, "threads_per_worker": 1}
     (project / "fan.yaml").write_text(yaml.safe_dump(params))
-    alone_cmd = [
-        sys.executable, "-m", "pipeline.cli", "robot-mbrl", "--params", "fan.yaml", "--chain", "paper-6in",
-        "--seed", "0", "--data", "collect.parquet", "--bags-dir", "alone/bags", "--out-dir", "alone/models",
-        "--curve", "alone/curve.json", "--headline", "alone/headline.json",
-    ]  # fmt: skip
-    done = subprocess.run(alone_cmd, cwd=project, capture_output=True, text=True, check=False)
-    assert done.returncode == 0, done.stderr[-2000:]
-    assert "in this process" in done.stderr + done.stdout
-    before = robot_mbrl_run_names()
     run(
         "robot-mbrl", "--params", "fan.yaml", "--chain", "2in", "--chain", "paper-6in", "--seed", "0",
         "--data", "collect.parquet", "--bags-dir", "fan/bags/{tag}", "--out-dir", "fan/models/{tag}",
         "--curve", "fan/{tag}.json", "--headline", "fan/headline/{tag}.json",
     )  # fmt: skip
-    alone = json.loads((project / "alone/curve.json").read_text())
+    alone = json.loads((project / "paper-curve.json").read_text())
     fanned = json.loads((project / "fan/paper-6in-seed0.json").read_text())
     assert fanned["learning_curve"] == alone["learning_curve"]
     pd.testing.assert_frame_equal(
         pd.read_parquet(project / "fan/models/paper-6in-seed0/data.parquet"),
-        pd.read_parquet(project / "alone/models/data.parquet"),
+        pd.read_parquet(project / "models/paper-6in-seed0/data.parquet"),
     )
     assert json.loads((project / "fan/2in-seed0.json").read_text())["columns"] == ["V_geom", "roll"]
     assert (project / "fan/headline/2in-seed0.json").is_file()
     assert (project / "fan/bags/2in-seed0/episode_01").is_dir()
-    after = robot_mbrl_run_names()
-    for name in ("robot-mbrl-A-2in-seed0", "robot-mbrl-A-paper-6in-seed0"):
-        assert after.count(name) == before.count(name) + 1, name  # one run per chain, here
-
-
-def robot_mbrl_run_names() -> list[str]:
-    """The names of the runs in MLflow's ``grind-robot-mbrl`` experiment."""
-    import mlflow
-
     client = mlflow.MlflowClient()
     exp = client.get_experiment_by_name("grind-robot-mbrl")
-    return [] if exp is None else [r.info.run_name for r in client.search_runs([exp.experiment_id])]
+    assert exp is not None
+    names = [r.info.run_name for r in client.search_runs([exp.experiment_id])]
+    assert names.count("robot-mbrl-A-2in-seed0") == 1
+    assert names.count("robot-mbrl-A-paper-6in-seed0") == 2  # alone above, and here
 
 
 @pytest.mark.parametrize(
