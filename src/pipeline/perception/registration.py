@@ -294,12 +294,20 @@ def register_scan(
     criteria = reg.ICPConvergenceCriteria(ICP_RELATIVE_CHANGE, ICP_RELATIVE_CHANGE, max_iterations)
     transform = np.eye(4)
     coarse = source.uniform_down_sample(COARSE_EVERY) if len(source.points) >= COARSE_EVERY * 1000 else source
-    for i, distance in enumerate(stages_mm):
-        kernel = reg.TukeyLoss(k=max(TUKEY_FRACTION * distance, TUKEY_MIN_MM))
-        estimation = reg.TransformationEstimationPointToPlane(kernel)
-        points = source if i + 1 == len(stages_mm) else coarse
-        result = reg.registration_icp(points, target, distance, transform, estimation, criteria)
-        transform = np.array(result.transformation, dtype=np.float64)
+    # Open3D sums ICP's normal equations over its TBB threads in whatever order they finish, so
+    # with more than one the fitted pose varies in its last bits from run to run (and a measured
+    # shape error by an ulp). One thread makes it the same every time.
+    threads = o3d.utility.get_max_threads()
+    o3d.utility.set_max_threads(1)
+    try:
+        for i, distance in enumerate(stages_mm):
+            kernel = reg.TukeyLoss(k=max(TUKEY_FRACTION * distance, TUKEY_MIN_MM))
+            estimation = reg.TransformationEstimationPointToPlane(kernel)
+            points = source if i + 1 == len(stages_mm) else coarse
+            result = reg.registration_icp(points, target, distance, transform, estimation, criteria)
+            transform = np.array(result.transformation, dtype=np.float64)
+    finally:
+        o3d.utility.set_max_threads(threads)
     stages = tuple((d, max(TUKEY_FRACTION * d, TUKEY_MIN_MM)) for d in stages_mm)
     constraint = _constraint(scan[used], transform, reference, ref_used, stages[-1])
     if not constraint.degenerate:
